@@ -1,0 +1,283 @@
+"""The MessagePack codec with the optional HMAC tag: two pure functions, apart from transport.
+
+Implements PROTOCOL.md, "Encoding" (and the 1200-byte rule of "Transport"). The decoder is
+hardened against hostile input, in this order, so that nothing is parsed that need not be:
+
+1. size: more than 1200 bytes is dropped unread;
+2. with a key: the last 16 bytes must equal HMAC-SHA256(key, m)[:16], compared in constant
+   time before a single byte of `m` is unpacked;
+3. unpacking with tight limits (strings, binaries, arrays, maps), no extension types
+   (timestamps included), no duplicate map keys, exactly one object and no trailing bytes;
+4. the structure and every value, through the message constructors (`messages.py`).
+
+Every failure of the peer is a `DecodeError` with a `DecodeReason`; nothing else escapes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+from collections.abc import Mapping
+from typing import Any, Final
+
+import msgpack
+
+from revnm.protocol.errors import DecodeError, DecodeReason, InvalidMessageError, LocalProtocolError
+from revnm.protocol.messages import (
+    MAX_DATAGRAM_BYTES,
+    MIN_KEY_BYTES,
+    TAG_BYTES,
+    CommandMessage,
+    Message,
+    Mode,
+    StateMessage,
+)
+
+__all__ = ["check_key", "decode", "encode"]
+
+# Unpacker limits. A valid message has about ten top-level keys, at most 16 joints, names of
+# at most 64 bytes and arrays of two; the slack leaves room for unknown (future) keys.
+_UNPACK_LIMITS: Final = {
+    "max_str_len": 256,
+    "max_bin_len": 256,
+    "max_array_len": 32,
+    "max_map_len": 32,
+    "max_ext_len": 64,  # large enough to reach ext_hook (and be counted as ext_type)
+}
+_STATE: Final = "state"
+_COMMAND: Final = "command"
+
+
+class _ExtTypeRefusedError(Exception):
+    """Raised from inside the unpacker's hooks: an extension type was found."""
+
+
+class _DuplicateKeyError(Exception):
+    """Raised from inside the unpacker's hooks: a map repeats a key."""
+
+
+def check_key(key: bytes | bytearray | None) -> bytes | None:
+    """Return `key` as bytes, or None when authentication is off.
+
+    Raises `LocalProtocolError` (a `ValueError`) for a key shorter than 16 bytes or not bytes:
+    PROTOCOL.md requires at least 16 random bytes.
+    """
+    if key is None:
+        return None
+    if not isinstance(key, bytes | bytearray):
+        raise LocalProtocolError(f"the key must be bytes, got {type(key).__name__}")
+    if len(key) < MIN_KEY_BYTES:
+        raise LocalProtocolError(f"the key has {len(key)} bytes, at least {MIN_KEY_BYTES} needed")
+    return bytes(key)
+
+
+def _tag(key: bytes, body: bytes) -> bytes:
+    return hmac.new(key, body, hashlib.sha256).digest()[:TAG_BYTES]
+
+
+# --- encoding ---
+
+
+def _state_to_wire(message: StateMessage) -> dict[str, Any]:
+    wire: dict[str, Any] = {
+        "v": message.v,
+        "type": _STATE,
+        "epoch": message.epoch,
+        "seq": message.seq,
+        "t": message.t,
+        "q": dict(message.q),
+        "u": dict(message.u),
+        "status": int(message.status),
+    }
+    if message.p is not None:
+        wire["p"] = {joint: [cap, rod] for joint, (cap, rod) in message.p.items()}
+    if message.pump is not None:
+        wire["pump"] = {"p": message.pump.p, "disp": message.pump.disp}
+    return wire
+
+
+def _command_to_wire(message: CommandMessage) -> dict[str, Any]:
+    wire: dict[str, Any] = {
+        "v": message.v,
+        "type": _COMMAND,
+        "epoch": message.epoch,
+        "seq": message.seq,
+        "t": message.t,
+        "ack": list(message.ack),
+        "mode": message.mode.value,
+    }
+    # A hold needs no u: leave it out when empty (decoders must accept that).
+    if message.u:
+        wire["u"] = dict(message.u)
+    return wire
+
+
+def encode(message: Message, key: bytes | bytearray | None = None) -> bytes:
+    """Serialise `message` into one datagram, tagged when `key` is given.
+
+    Raises `LocalProtocolError` when `message` is not a message, the key is too short, or the
+    datagram would exceed 1200 bytes (senders never produce one larger: PROTOCOL.md,
+    Transport). Runs every tick (real-time path); allocates only the datagram.
+    """
+    checked_key = check_key(key)
+    if isinstance(message, StateMessage):
+        wire = _state_to_wire(message)
+    elif isinstance(message, CommandMessage):
+        wire = _command_to_wire(message)
+    else:
+        raise LocalProtocolError(f"cannot encode {type(message).__name__}")
+    body: bytes = msgpack.packb(wire, use_bin_type=True)
+    if checked_key is not None:
+        body += _tag(checked_key, body)
+    if len(body) > MAX_DATAGRAM_BYTES:
+        raise LocalProtocolError(
+            f"the datagram would have {len(body)} bytes, at most {MAX_DATAGRAM_BYTES} allowed"
+        )
+    return body
+
+
+# --- decoding ---
+
+
+def _refuse_ext(code: int, data: bytes) -> object:
+    raise _ExtTypeRefusedError(code)
+
+
+def _checked_map(pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
+    result = dict(pairs)
+    if len(result) != len(pairs):
+        raise _DuplicateKeyError
+    for _, value in pairs:
+        # The timestamp extension (-1) is decoded by msgpack itself, bypassing ext_hook.
+        if isinstance(value, msgpack.Timestamp):
+            raise _ExtTypeRefusedError(-1)
+    return result
+
+
+def _checked_list(items: list[Any]) -> list[Any]:
+    for item in items:
+        if isinstance(item, msgpack.Timestamp):
+            raise _ExtTypeRefusedError(-1)
+    return items
+
+
+def _unpack(body: bytes) -> object:
+    try:
+        return msgpack.unpackb(
+            body,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            ext_hook=_refuse_ext,
+            object_pairs_hook=_checked_map,
+            list_hook=_checked_list,
+            **_UNPACK_LIMITS,
+        )
+    except _ExtTypeRefusedError:
+        raise DecodeError(DecodeReason.EXT_TYPE) from None
+    except _DuplicateKeyError:
+        raise DecodeError(DecodeReason.DUPLICATE_KEY) from None
+    except msgpack.ExtraData:
+        raise DecodeError(DecodeReason.TRAILING_BYTES) from None
+    except Exception as error:  # hostile bytes must never escape as a crash
+        # The call only parses bytes, so no local bug can hide here; msgpack signals bad input
+        # with ValueError and its subclasses (limits, format, depth, UTF-8), but a receiver
+        # must not crash on any of it (PROTOCOL.md, Encoding).
+        raise DecodeError(DecodeReason.NOT_MSGPACK, type(error).__name__) from None
+
+
+def _required(wire: Mapping[str, Any], key: str) -> Any:
+    try:
+        return wire[key]
+    except KeyError:
+        raise DecodeError(DecodeReason.MISSING_KEY, key) from None
+
+
+def _optional(wire: Mapping[str, Any], key: str) -> Any:
+    """The value of an optional key, None when absent. An explicit nil is the wrong type."""
+    if key in wire and wire[key] is None:
+        raise DecodeError(DecodeReason.WRONG_TYPE, f"{key} is nil")
+    return wire.get(key)
+
+
+def _state_from_wire(wire: Mapping[str, Any], version: object) -> StateMessage:
+    pump = _optional(wire, "pump")
+    if pump is not None:
+        if not isinstance(pump, dict):
+            raise DecodeError(DecodeReason.WRONG_TYPE, "pump")
+        pump = (_required(pump, "p"), _required(pump, "disp"))
+    return StateMessage(
+        v=version,
+        epoch=_required(wire, "epoch"),
+        seq=_required(wire, "seq"),
+        t=_required(wire, "t"),
+        q=_required(wire, "q"),
+        u=_required(wire, "u"),
+        status=_required(wire, "status"),
+        p=_optional(wire, "p"),
+        pump=pump,
+    )
+
+
+def _command_from_wire(wire: Mapping[str, Any], version: object) -> CommandMessage:
+    mode = _required(wire, "mode")
+    u = _required(wire, "u") if mode == Mode.DRIVE.value else _optional(wire, "u")
+    return CommandMessage(
+        v=version,
+        epoch=_required(wire, "epoch"),
+        seq=_required(wire, "seq"),
+        t=_required(wire, "t"),
+        ack=_required(wire, "ack"),
+        mode=mode,
+        u=u,
+    )
+
+
+def _message_from_wire(wire: object) -> Message:
+    if not isinstance(wire, dict):
+        raise DecodeError(DecodeReason.NOT_A_MAP, type(wire).__name__)
+    if not all(isinstance(key, str) for key in wire):
+        raise DecodeError(DecodeReason.WRONG_TYPE, "top-level keys must be str")
+    try:
+        # The version first: a future version may change everything else, so a v2 datagram
+        # counts as bad_version rather than as whatever else it happens to break.
+        version = _required(wire, "v")
+        if isinstance(version, bool) or not isinstance(version, int):
+            raise DecodeError(DecodeReason.WRONG_TYPE, "v")
+        if version != 1:
+            raise DecodeError(DecodeReason.BAD_VERSION, f"v={version}")
+        kind = _required(wire, "type")
+        if not isinstance(kind, str):
+            raise DecodeError(DecodeReason.WRONG_TYPE, "type")
+        if kind == _STATE:
+            return _state_from_wire(wire, version)
+        if kind == _COMMAND:
+            return _command_from_wire(wire, version)
+        raise DecodeError(DecodeReason.UNKNOWN_KIND, repr(kind[:16]))
+    except InvalidMessageError as error:
+        # The constructors' checks failed on values from the wire: the peer is to blame.
+        raise DecodeError(error.reason, error.path) from None
+
+
+def decode(data: bytes | bytearray | memoryview, key: bytes | bytearray | None = None) -> Message:
+    """Parse one datagram into a `StateMessage` or `CommandMessage`.
+
+    Raises `DecodeError` (with `.reason`) for anything the peer got wrong, and nothing else
+    for any `data` of a bytes-like type; raises `LocalProtocolError` for a short key or
+    `data` that is not bytes-like. Runs every tick (real-time path).
+    """
+    checked_key = check_key(key)
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise LocalProtocolError(f"a datagram is bytes, got {type(data).__name__}")
+    if memoryview(data).nbytes > MAX_DATAGRAM_BYTES:
+        raise DecodeError(DecodeReason.OVERSIZE, f"{memoryview(data).nbytes} bytes")
+    datagram = bytes(data)
+    if checked_key is None:
+        body = datagram
+    else:
+        if len(datagram) <= TAG_BYTES:
+            raise DecodeError(DecodeReason.MISSING_TAG, f"{len(datagram)} bytes")
+        body, tag = datagram[:-TAG_BYTES], datagram[-TAG_BYTES:]
+        if not hmac.compare_digest(tag, _tag(checked_key, body)):
+            raise DecodeError(DecodeReason.BAD_TAG)
+    return _message_from_wire(_unpack(body))

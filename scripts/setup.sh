@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Create (or update) the project's virtual environment in .venv with everything the demo,
+# the tools and the tests need. Safe to run again; it only installs what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install --quiet --upgrade pip
+# The extras listed here are the workstation set; an edge controller installs `.[daemon]` only.
+.venv/bin/python -m pip install --quiet -e ".[daemon,hil,tools,dev]"
