@@ -56,7 +56,8 @@ class StateIndex:
     SENSED_P = slice(19, 23)  #: lagged chamber pressures, Pa
     SENSED_SUPPLY = 23  #: lagged supply pressure, Pa
     SENSED_DISPLACEMENT = 24  #: lagged displacement fraction
-    SIZE = 25
+    BYPASS_FLOW = 25  #: centre-bypass flow over the last half step, m^3/s
+    SIZE = 26
 
 
 class KernelParams(NamedTuple):
@@ -65,7 +66,7 @@ class KernelParams(NamedTuple):
     step: float
     q_min: np.ndarray
     q_max: np.ndarray
-    lumped: tuple  # rigid_body.RigidBodyParams.lumped
+    lumped: np.ndarray  # rigid_body.RigidBodyParams.lumped
     parent_pin: np.ndarray
     child_pin: np.ndarray
     angle_offset: np.ndarray
@@ -96,7 +97,8 @@ class KernelParams(NamedTuple):
     min_displacement: float
     displacement_rate: float
     control_factor: float
-    control_band: tuple
+    control_full_below: float
+    control_min_above: float
     relief_pressure: float
     relief_conductance: float
     supply_volume: float
@@ -108,19 +110,76 @@ class KernelParams(NamedTuple):
 
 
 @_jit
-def _machine_steps(x: np.ndarray, u: np.ndarray, n: int, k: KernelParams) -> None:
-    """Advance one machine's state row ``x`` in place by ``n`` steps with command ``u`` (2,)."""
-    h = k.step
+def _pressure_update(x: np.ndarray, k: KernelParams, dt: float, bypass: float) -> None:
+    """Advance chamber and supply pressures (eq 6-8) by ``dt`` at the current q, qd and spools.
+
+    Linearly implicit in each pressure's own derivative: stable for the stiff orifice and
+    relief conductances whatever ``dt``. Writes the supply inflows x[INFLOW] too.
+    """
     pt, dpl, beta = k.tank_pressure, k.laminar_pressure, k.bulk_modulus
+    supply = x[8]
+    inflow_total = 0.0
+    inflow_slope = 0.0
+    for j in range(2):
+        y, jac = _piston_geometry(
+            k.parent_pin[j], k.child_pin[j], k.angle_offset[j], k.sign[j], k.closed_length[j], x[j]
+        )
+        y = min(max(y, 0.0), k.stroke[j])
+        yd = jac * x[2 + j]
+        spool = x[9 + j]
+        extend = max(spool, 0.0)
+        retract = max(-spool, 0.0)
+        p1 = x[4 + 2 * j]
+        p2 = x[5 + 2 * j]
+        kv = k.valve_coefficient[j]
+        # eq 7-8: the four metering edges of the spool
+        q_s1, g_s1 = _check_orifice(kv, extend, supply - p1, dpl)  # supply -> cap
+        q_s2, g_s2 = _check_orifice(kv, retract, supply - p2, dpl)  # supply -> rod
+        q_t1, g_t1 = _orifice(kv, retract, p1 - pt, dpl)  # cap -> tank
+        q_t2, g_t2 = _orifice(kv, extend, p2 - pt, dpl)  # rod -> tank
+        r1, g_r1 = _relief_flow(p1, k.port_relief[j], k.port_relief_conductance[j])
+        r2, g_r2 = _relief_flow(p2, k.port_relief[j], k.port_relief_conductance[j])
+        leak = k.leakage[j]
+        v1 = _chamber_volume(k.cap_area[j], y, k.dead_length[j], k.hose_volume[j])
+        v2 = _chamber_volume(k.rod_area[j], k.stroke[j] - y, k.dead_length[j], k.hose_volume[j])
+        # eq 6
+        net1 = q_s1 - q_t1 - k.cap_area[j] * yd - leak * (p1 - p2) - r1
+        net2 = q_s2 - q_t2 + k.rod_area[j] * yd + leak * (p1 - p2) - r2
+        c1 = dt * beta / v1
+        c2 = dt * beta / v2
+        p1n = p1 + c1 * net1 / (1.0 + c1 * (g_s1 + g_t1 + leak + g_r1))
+        p2n = p2 + c2 * net2 / (1.0 + c2 * (g_s2 + g_t2 + leak + g_r2))
+        # anti-cavitation (make-up) valves refill a chamber from the return line
+        x[4 + 2 * j] = max(p1n, pt)
+        x[5 + 2 * j] = max(p2n, pt)
+        x[15 + j] = q_s1 + q_s2
+        inflow_total += q_s1 + q_s2
+        inflow_slope += g_s1 + g_s2
+    # supply node: pump in; valves, open-centre bypass and main relief out
+    q_by, g_by = _orifice(k.bypass_coefficient, bypass, supply - pt, dpl)
+    q_rel, g_rel = _relief_flow(supply, k.relief_pressure, k.relief_conductance)
+    f_s = x[13] * k.max_flow - inflow_total - q_by - q_rel
+    c_s = dt * beta / k.supply_volume
+    x[8] = max(supply + c_s * f_s / (1.0 + c_s * (inflow_slope + g_by + g_rel)), pt)
+    x[25] = q_by
+
+
+@_jit
+def _machine_steps(x: np.ndarray, u: np.ndarray, n: int, k: KernelParams) -> None:
+    """Advance one machine's state row ``x`` in place by ``n`` steps with command ``u`` (2,).
+
+    Each step is a Strang splitting (leapfrog) of the hydraulic-mechanical coupling: pressures
+    half a step, joint rates a full step with the mid-step forces, pressures the second half
+    with the new rates; the joint angles move with the mean rate. For the hydraulic
+    spring-mass modes this is second order and symplectic, so stored energy only oscillates
+    by O((h omega)^2) instead of O(h omega) and the damping of the model dominates.
+    """
+    h = k.step
+    half = 0.5 * h
     for _ in range(n):
-        inflow_total = 0.0
-        inflow_slope = 0.0
+        # eq 10 and eq 9: valve signal and spool (held over the step)
         bypass = 1.0
-        tau0 = 0.0
-        tau1 = 0.0
-        supply = x[8]
         for j in range(2):
-            # eq 10 and eq 9: valve signal and spool
             sigma = _hysteresis(
                 _dead_zone(u[j], k.dead_left[j], k.dead_right[j]), x[11 + j], k.hysteresis_width[j]
             )
@@ -129,8 +188,14 @@ def _machine_steps(x: np.ndarray, u: np.ndarray, n: int, k: KernelParams) -> Non
             x[11 + j] = sigma
             x[9 + j] = spool
             bypass *= _bypass_opening(spool, k.bypass_closed_at)
-            # eq 2: piston position, moment arm, velocity
-            y, jac = _piston_geometry(
+
+        _pressure_update(x, k, half, bypass)
+
+        # eq 5 and tau = J^T F (eq 4) less the rotary damping, with the mid-step pressures
+        tau0 = 0.0
+        tau1 = 0.0
+        for j in range(2):
+            _, jac = _piston_geometry(
                 k.parent_pin[j],
                 k.child_pin[j],
                 k.angle_offset[j],
@@ -138,41 +203,10 @@ def _machine_steps(x: np.ndarray, u: np.ndarray, n: int, k: KernelParams) -> Non
                 k.closed_length[j],
                 x[j],
             )
-            y = min(max(y, 0.0), k.stroke[j])
             yd = jac * x[2 + j]
-            extend = max(spool, 0.0)
-            retract = max(-spool, 0.0)
-            p1 = x[4 + 2 * j]
-            p2 = x[5 + 2 * j]
-            kv = k.valve_coefficient[j]
-            # eq 7-8: the four metering edges
-            q_s1, g_s1 = _check_orifice(kv, extend, supply - p1, dpl)  # supply -> cap
-            q_s2, g_s2 = _check_orifice(kv, retract, supply - p2, dpl)  # supply -> rod
-            q_t1, g_t1 = _orifice(kv, retract, p1 - pt, dpl)  # cap -> tank
-            q_t2, g_t2 = _orifice(kv, extend, p2 - pt, dpl)  # rod -> tank
-            r1, g_r1 = _relief_flow(p1, k.port_relief[j], k.port_relief_conductance[j])
-            r2, g_r2 = _relief_flow(p2, k.port_relief[j], k.port_relief_conductance[j])
-            leak = k.leakage[j]
-            v1 = _chamber_volume(k.cap_area[j], y, k.dead_length[j], k.hose_volume[j])
-            v2 = _chamber_volume(k.rod_area[j], k.stroke[j] - y, k.dead_length[j], k.hose_volume[j])
-            # eq 6, linearly implicit in each chamber's own pressure
-            net1 = q_s1 - q_t1 - k.cap_area[j] * yd - leak * (p1 - p2) - r1
-            net2 = q_s2 - q_t2 + k.rod_area[j] * yd + leak * (p1 - p2) - r2
-            c1 = h * beta / v1
-            c2 = h * beta / v2
-            p1n = p1 + c1 * net1 / (1.0 + c1 * (g_s1 + g_t1 + leak + g_r1))
-            p2n = p2 + c2 * net2 / (1.0 + c2 * (g_s2 + g_t2 + leak + g_r2))
-            p1n = max(p1n, pt)  # anti-cavitation (make-up) valves refill from the return line
-            p2n = max(p2n, pt)
-            x[4 + 2 * j] = p1n
-            x[5 + 2 * j] = p2n
-            x[15 + j] = q_s1 + q_s2
-            inflow_total += q_s1 + q_s2
-            inflow_slope += g_s1 + g_s2
-            # eq 5, and tau = J^T F (eq 4) less the rotary damping
             force = _cylinder_force(
-                p1n,
-                p2n,
+                x[4 + 2 * j],
+                x[5 + 2 * j],
                 k.cap_area[j],
                 k.rod_area[j],
                 yd,
@@ -185,28 +219,12 @@ def _machine_steps(x: np.ndarray, u: np.ndarray, n: int, k: KernelParams) -> Non
                 tau0 = tau
             else:
                 tau1 = tau
-
-        # supply node: pump in; valves, open-centre bypass and main relief out
-        q_by, g_by = _orifice(k.bypass_coefficient, bypass, supply - pt, dpl)
-        q_rel, g_rel = _relief_flow(supply, k.relief_pressure, k.relief_conductance)
-        f_s = x[13] * k.max_flow - inflow_total - q_by - q_rel
-        c_s = h * beta / k.supply_volume
-        x[8] = max(supply + c_s * f_s / (1.0 + c_s * (inflow_slope + g_by + g_rel)), pt)
-        # negative flow control
-        signal = x[14] + k.control_factor * (q_by / k.standby_flow - x[14])
-        x[14] = signal
-        x[13] = _swashplate_step(
-            x[13],
-            _displacement_demand(signal, k.min_displacement, k.control_band[0], k.control_band[1]),
-            k.displacement_rate,
-            h,
-        )
-
-        # eq 1 by semi-implicit Euler, then inelastic end stops
+        # eq 1, then inelastic end stops
         a0, a1 = _acceleration_terms(k.lumped, x[0], x[1], x[2], x[3], tau0, tau1)
         for j in range(2):
-            qd = x[2 + j] + h * (a0 if j == 0 else a1)
-            q = x[j] + h * qd
+            qd_old = x[2 + j]
+            qd = qd_old + h * (a0 if j == 0 else a1)
+            q = x[j] + half * (qd_old + qd)
             if q < k.q_min[j]:
                 q = k.q_min[j]
                 qd = max(qd, 0.0)
@@ -216,11 +234,23 @@ def _machine_steps(x: np.ndarray, u: np.ndarray, n: int, k: KernelParams) -> Non
             x[j] = q
             x[2 + j] = qd
 
+        _pressure_update(x, k, half, bypass)
+
+        # negative flow control from the bypass flow of this step
+        signal = x[14] + k.control_factor * (x[25] / k.standby_flow - x[14])
+        x[14] = signal
+        x[13] = _swashplate_step(
+            x[13],
+            _displacement_demand(
+                signal, k.min_displacement, k.control_full_below, k.control_min_above
+            ),
+            k.displacement_rate,
+            h,
+        )
+
         # sensor lags (first order)
-        incl0 = x[0]
-        incl1 = x[0] + x[1]
-        x[17] += k.angle_factor * (incl0 - x[17])
-        x[18] += k.angle_factor * (incl1 - x[18])
+        x[17] += k.angle_factor * (x[0] - x[17])
+        x[18] += k.angle_factor * (x[0] + x[1] - x[18])
         for c in range(4):
             x[19 + c] += k.pressure_factor * (x[4 + c] - x[19 + c])
         x[23] += k.pressure_factor * (x[8] - x[23])

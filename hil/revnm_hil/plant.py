@@ -25,15 +25,18 @@ sensed_*                        lagged true values the sensors see (before noise
 Integrator (:mod:`revnm_hil.kernel`): fixed step ``h`` (``plant.integrator.step``), semi-implicit:
 
 1. eq 10 and eq 9 for the valve signal and spool (the spool lag is integrated exactly);
-2. chamber pressures (eq 6) and the supply node with a linearly implicit (Rosenbrock-Euler)
-   step on each pressure's own derivative, ``P += h f / (1 - h df/dP)``. The pressure
+2. half a step of the chamber pressures (eq 6) and the supply node, each linearly implicit
+   (Rosenbrock-Euler) in its own pressure, ``P += dt f / (1 - dt df/dP)``. The pressure
    equations are the stiff part: dead volumes of a few litres against orifice and relief
-   conductances give time constants well below 1 ms, and an explicit method would need a
+   conductances give time constants well below 1 ms, so an explicit method would need a
    step of ~0.1 ms; the implicit update is unconditionally stable for them;
-3. forces (eq 5) with the new pressures, then semi-implicit (symplectic) Euler for the rigid
-   body (eq 1): velocity first, position with the new velocity. For the hydraulic spring-mass
-   modes (2-30 Hz) this is stable for h * omega < 2 and adds no energy on average;
-4. end stops as inelastic constraints: a piston that reaches an end of its stroke stops there.
+3. a full step of the joint rates with the mid-step forces (eq 5, eq 4, eq 1), the angles
+   with the mean rate, then end stops as inelastic constraints (a piston that reaches an end
+   of its stroke stops there);
+4. the second half step of the pressures with the new rates, then the pump regulator.
+Steps 2-4 are a Strang (leapfrog) splitting of the hydraulic spring-mass coupling: second
+order and symplectic for those 2-30 Hz modes, so the stored energy only oscillates by
+O((h omega)^2) and the model's own damping dominates (see tests/hil/test_plant.py).
 """
 
 from __future__ import annotations
@@ -51,6 +54,11 @@ from revnm_hil.kernel import StateIndex as Ix
 from revnm_hil.rigid_body import RigidBodyParams, gravity_torque
 
 FloatArray = np.ndarray
+
+_KERNEL_DERIVED = frozenset(
+    {"lumped", "parent_pin", "child_pin", "angle_offset", "sign", "closed_length"}
+    | {"coulomb_speed", "control_full_below", "control_min_above"}
+)
 
 COULOMB_SPEED = 0.005
 """m/s: piston speed over which seal friction reaches 76 % (tanh(1)) of its Coulomb value."""
@@ -185,9 +193,12 @@ class PlantParams:
     def with_changes(self, **changes: object) -> PlantParams:
         """A copy with some fields replaced (tests, fault injection, parameter studies).
 
-        Derived per-step factors are not recomputed: change ``step`` through the machine
-        description (``plant.integrator.step``) instead.
+        Per-step factors derived from the step are not recomputed, so the step itself is
+        changed through the machine description (``plant.integrator.step``) instead.
         """
+        derived = {"step", "period", "steps_per_period", "spool_decay", "angle_factor"}
+        if derived & changes.keys():
+            raise ValueError("change the integrator step in the machine description")
         return replace(self, **changes)
 
     @cached_property
@@ -197,16 +208,7 @@ class PlantParams:
             **{
                 name: getattr(self, name)
                 for name in kernel.KernelParams._fields
-                if name
-                not in (
-                    "lumped",
-                    "parent_pin",
-                    "child_pin",
-                    "angle_offset",
-                    "sign",
-                    "closed_length",
-                    "coulomb_speed",
-                )
+                if name not in _KERNEL_DERIVED
             },
             lumped=self.body.lumped,
             parent_pin=self.kinematics.parent_pin,
@@ -215,6 +217,8 @@ class PlantParams:
             sign=self.kinematics.sign,
             closed_length=self.kinematics.closed_length,
             coulomb_speed=COULOMB_SPEED,
+            control_full_below=self.control_band[0],
+            control_min_above=self.control_band[1],
         )
 
 

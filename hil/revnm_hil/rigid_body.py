@@ -54,7 +54,7 @@ class RigidBodyParams:
         )
 
     @cached_property
-    def lumped(self) -> tuple[float, ...]:
+    def lumped(self) -> np.ndarray:
         """Parameter combinations that M, C and G are made of (see :func:`inertia_terms`)."""
         l1, m2, mp = self.boom_length, self.arm_mass, self.payload_mass
         lc2, l2 = self.arm_com, self.arm_length
@@ -62,12 +62,14 @@ class RigidBodyParams:
         arm_about_elbow = self.arm_inertia + m2 * lc2**2 + mp * l2**2
         arm_moment = m2 * lc2 + mp * l2  # first mass moment of arm + payload about the elbow
         boom_moment = self.boom_mass * self.boom_com + (m2 + mp) * l1
-        return (
-            boom_about_foot + (m2 + mp) * l1**2,
-            arm_about_elbow,
-            l1 * arm_moment,
-            self.gravity * arm_moment,
-            self.gravity * boom_moment,
+        return np.array(
+            [
+                boom_about_foot + (m2 + mp) * l1**2,
+                arm_about_elbow,
+                l1 * arm_moment,
+                self.gravity * arm_moment,
+                self.gravity * boom_moment,
+            ]
         )
 
 
@@ -78,7 +80,7 @@ class RigidBodyParams:
 @jitable
 def inertia_terms(lumped, q2):
     """(m11, m12, m22, h): the entries of M(q) and the Coriolis factor h = dm12/dq2."""
-    boom_total, arm_elbow, coupling, _, _ = lumped
+    boom_total, arm_elbow, coupling = lumped[0], lumped[1], lumped[2]
     c2 = np.cos(q2)
     m11 = boom_total + arm_elbow + 2.0 * coupling * c2
     m12 = arm_elbow + coupling * c2
@@ -89,7 +91,7 @@ def inertia_terms(lumped, q2):
 @jitable
 def gravity_terms(lumped, q1, q2):
     """(G1, G2), N m: the gravity torques of eq 1."""
-    _, _, _, arm_weight_moment, boom_weight_moment = lumped
+    arm_weight_moment, boom_weight_moment = lumped[3], lumped[4]
     g2 = arm_weight_moment * np.cos(q1 + q2)
     return boom_weight_moment * np.cos(q1) + g2, g2
 
@@ -150,7 +152,7 @@ def kinetic_energy(params: RigidBodyParams, q: FloatArray, qd: FloatArray) -> Fl
 
 def potential_energy(params: RigidBodyParams, q: FloatArray) -> FloatArray:
     """V, J: gravity potential relative to the height of the boom foot."""
-    _, _, _, arm_weight_moment, boom_weight_moment = params.lumped
+    arm_weight_moment, boom_weight_moment = params.lumped[3], params.lumped[4]
     return boom_weight_moment * np.sin(q[..., 0]) + arm_weight_moment * np.sin(
         q[..., 0] + q[..., 1]
     )

@@ -6,7 +6,7 @@
 # q_arm the arm's angle relative to the boom (negative = folded under it); the arm-tip position
 # (x forward, y up, m) is relative to the boom foot pin. The geometry was chosen with
 # tests/core/test_machine_geometry.py, which checks both circles of the paper against it.
-schema: 1
+schema: 1                      # version of this file format (revnm.machine.SCHEMA_VERSION)
 name: excavator-39t
 description: >-
   39 t class excavator, boom and arm as in the RevNM paper's Amesim co-simulation (Table 1),
@@ -101,7 +101,7 @@ plant:
       rated_flow: 0.01         # m^3/s; Table 1
       rated_pressure_drop: 3.5e6  # Pa
       time_constant: 0.03      # s
-      gain: 1.0
+      gain: 1.0                # eq 9 k_v; spool position 1 = fully open
       dead_zone: [-0.1, 0.2]   # Table 1 (arm)
       hysteresis: 0.05         # Table 1
 
@@ -117,8 +117,11 @@ plant:
     relief_pressure: 2.0e7     # Pa; Table 1 P_s = 200 bar (main relief)
     relief_override: 1.0e6     # Pa above P_s at which the relief passes the full pump flow
     supply_volume: 8.0e-3      # m^3; pump outlet, hoses and valve galleries
-    standby_pressure: 2.0e6    # Pa; supply pressure at rest with standby flow through the bypass
-    bypass_closed_at: 0.5      # spool fraction at which a spool closes the centre bypass
+    standby_pressure: 3.0e6    # Pa; supply pressure at rest: standby flow through the open centre
+                               # and the negative-control orifice (NFC pumps: 20-40 bar)
+    bypass_closed_at: 0.3      # spool fraction at which a spool closes the centre bypass; the
+                               # load must be lifted by the bypass throttling first, an extra
+                               # load-dependent dead band of open-centre valves (boom up: u ~0.24)
 
   sensors:
     angle_noise: 3.5e-4        # rad (0.02 deg) std; MEMS inclinometer (DESIGN.md)
@@ -128,7 +131,7 @@ plant:
     pressure_quantum: 1.0e4    # Pa (0.1 bar)
     pressure_lag: 0.005        # s
     displacement_noise: 0.005  # fraction std; swashplate angle sensor
-    displacement_quantum: 0.001
+    displacement_quantum: 0.001  # fraction; 10-bit angle sensor over the swashplate range
 
   integrator:
     step: 0.0025               # s; 20 sub-steps a period (see revnm_hil.plant: semi-implicit scheme)
