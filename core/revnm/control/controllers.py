@@ -1,0 +1,388 @@
+"""Controllers behind one interface: the PD baseline and PD with dead-zone compensation.
+
+Every controller maps (reference, measurement, dt) to a :class:`ControlOutput`: the valve
+command ``u`` per joint (normalised spool command, positive extends the cylinder, before the
+limiter of :mod:`revnm.control.limits`) and its named components, which add up to ``u``
+(for telemetry). The hybrid RevNM controller (model inversion, eq 16-21, plus PD) plugs in
+behind the same :class:`Controller` protocol: it gets the reference's derivatives up to
+qddd (x3_ref') and the estimated qd, qdd (x2, x3) in the measurement, keeps the measured
+history it needs itself, and reports a rejected model output in ``ControlOutput.fault``.
+
+Sign convention: the PD works in joint space (a positive demand raises q); ``direction``
+(+1 or -1 per joint, :func:`joint_directions`) maps it to the valve, since extending the arm
+cylinder folds the arm in (q_arm decreases). The dead-zone inverse works on the valve side.
+
+Gains from the paper: its PD gains are given for an input signal u in [-200, 200]
+("The range of input signal u is [-200, 200]", Fig. experimentjoint); ours is [-1, 1], so
+they are divided by 200. The paper does not give the unit of the joint error; with the error
+in degrees the gains are of the size our plant's loop tolerates at 20 Hz, with radians they
+would be ~57 times too small to move the machine at all (a 0.1 rad error giving u = 0.1,
+inside the dead zone), so :func:`gains_from_paper` assumes degrees by default:
+kp [1/rad] = kp_paper / 200 * 180 / pi, kd [s/rad] = kd_paper / 200 * 180 / pi.
+
+Derivative term: on the error rate e' = qd_ref - qd_hat, with qd_ref the reference's exact
+analytic rate and qd_hat the Savitzky-Golay estimate (:mod:`revnm.control.estimation`). Only
+the measurement is differentiated (through the filter that also serves the hybrid
+controller), never the reference, so there is no derivative kick from the reference and no
+second filter to tune; the smooth references of :mod:`revnm.control.trajectory` have no
+steps to kick on anyway.
+
+Real-time path: ``update`` of every controller (small numpy arithmetic only).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from revnm.config import ConfigError, Section
+from revnm.control._config import per_joint_pairs, per_joint_values
+from revnm.control.estimation import Measurement
+from revnm.control.trajectory import Reference
+from revnm.kinematics import Kinematics
+from revnm.machine import MachineDescription
+
+__all__ = [
+    "CONTROLLER_KINDS",
+    "DEFAULT_GAINS",
+    "PAPER_GAINS",
+    "ControlOutput",
+    "Controller",
+    "DeadZoneCompensatedPD",
+    "DeadZoneParams",
+    "PDController",
+    "PDGains",
+    "controller_from_config",
+    "gains_from_paper",
+    "joint_directions",
+    "smooth_dead_zone_inverse",
+]
+
+FloatArray = np.ndarray
+
+PAPER_GAINS: Mapping[str, Mapping[str, tuple[float, float]]] = {
+    # co-simulation, "PD controller with compensation [b27]": boom, arm
+    "simulation": {"kp": (200.0, 160.0), "kd": (0.16, 0.2)},
+    # experiment, the manufacturer-provided PD: boom, arm
+    "experiment": {"kp": (300.0, 200.0), "kd": (3.0, 1.8)},
+}
+"""The paper's PD gains in its own units (u in [-200, 200] per unit of joint error)."""
+
+PAPER_U_RANGE = 200.0
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    """One controller step.
+
+    u: (n,) valve command before limiting (normalised; + extends the cylinder).
+    components: named (n,) parts that add up to ``u`` (e.g. proportional, derivative,
+        feedforward, compensation), for telemetry.
+    fault: None, or why a model output was rejected (the hybrid controller: PD takes over
+        and the supervisor is told, ``ModelFault``).
+    """
+
+    u: FloatArray
+    components: Mapping[str, FloatArray]
+    fault: str | None = None
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the control loop drives; see the module docstring.
+
+    reset(): forget all internal state (filters, integrators, history) before running again.
+    update(reference, measurement, dt, hold_integrators=False): one tick; ``dt`` is the time
+        since the previous update, s; ``hold_integrators`` asks to freeze any integrating
+        term (the start logic sets it while the machine has not started to move). Real-time.
+    """
+
+    def reset(self) -> None: ...
+
+    def update(
+        self,
+        reference: Reference,
+        measurement: Measurement,
+        dt: float,
+        *,
+        hold_integrators: bool = False,
+    ) -> ControlOutput: ...
+
+
+def joint_directions(kin: Kinematics) -> FloatArray:
+    """sign(dq/du) per joint: +1 where extending the cylinder raises q, -1 where it lowers it.
+
+    dq/du has the sign of dy/dq (the piston Jacobian of eq 2), checked to keep one sign over
+    the whole stroke (raises ValueError otherwise: such a machine needs a different law).
+    """
+    lo, hi = kin.joint_limits()
+    grid = np.linspace(lo, hi, 33)
+    signs = np.sign(kin.piston_jacobian(grid))
+    if np.any(signs != signs[0]):
+        raise ValueError("a cylinder's moment arm changes sign inside its stroke")
+    return signs[0].astype(float)
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Per-joint PD gains in our units (u in [-1, 1], angles in rad).
+
+    kp: u per rad of joint error; kd: u per rad/s of error rate; kff: u per rad/s of reference
+    rate (a velocity feedforward; 0 in the paper's baselines).
+    """
+
+    kp: FloatArray
+    kd: FloatArray
+    kff: FloatArray = field(default_factory=lambda: np.zeros(2))
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kd", "kff"):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if np.any(~np.isfinite(value)) or np.any(value < 0.0):
+                raise ValueError(f"PD gain {name} must be finite and >= 0, got {value}")
+            object.__setattr__(self, name, value)
+
+
+def gains_from_paper(
+    kp: Sequence[float], kd: Sequence[float], *, error_unit: str = "deg"
+) -> PDGains:
+    """The paper's gains (u in [-200, 200]) in ours: divided by 200, and per rad.
+
+    ``error_unit`` is the unit the paper's joint error is assumed to be in (``deg`` or
+    ``rad``; see the module docstring for why ``deg``).
+    """
+    if error_unit not in ("deg", "rad"):
+        raise ValueError(f"error_unit must be 'deg' or 'rad', got {error_unit!r}")
+    per_rad = 180.0 / math.pi if error_unit == "deg" else 1.0
+    scale = per_rad / PAPER_U_RANGE
+    kp_a, kd_a = np.asarray(kp, float) * scale, np.asarray(kd, float) * scale
+    return PDGains(kp_a, kd_a, np.zeros_like(kp_a))
+
+
+DEFAULT_GAINS = PDGains(kp=np.array([20.0, 15.0]), kd=np.array([0.2, 0.1]), kff=np.zeros(2))
+"""Boom, arm: tuned on the emulated excavator-39t with both circles of the paper (in the
+paper's units, kp = 70 and 52 per degree). The boom tracks better up to kp = 30 on the
+simulation circle, but with dead-zone compensation it limit-cycles at kp >= 25 on the
+experiment circle (boom raised, slow); the arm limit-cycles above about 15. kd hardly matters
+on this plant (the cylinders integrate flow, so the loop is nearly first order) and mostly
+passes rate-estimate noise on, so it is kept small."""
+
+
+class PDController:
+    """The manufacturer's baseline: PD on the joint error, per joint.
+
+    w = kp (q_ref - q) + kd (qd_ref - qd_hat) + kff qd_ref   (joint space, + raises q)
+    u = direction * w
+
+    Components: ``proportional``, ``derivative``, ``feedforward`` (they add up to u).
+    """
+
+    def __init__(self, gains: PDGains, direction: FloatArray) -> None:
+        self.gains = gains
+        self.direction = np.asarray(direction, dtype=float)
+
+    @classmethod
+    def from_machine(cls, machine: MachineDescription, gains: PDGains) -> PDController:
+        return cls(gains, joint_directions(Kinematics.from_machine(machine)))
+
+    def reset(self) -> None:
+        """Nothing to forget: the PD is static (the rate estimate lives in the measurement)."""
+
+    def _pd(self, ref: Reference, m: Measurement) -> dict[str, FloatArray]:
+        g, d = self.gains, self.direction
+        return {
+            "proportional": d * g.kp * (ref.q - m.q),
+            "derivative": d * g.kd * (ref.qd - m.qd),
+            "feedforward": d * g.kff * ref.qd,
+        }
+
+    def update(
+        self,
+        reference: Reference,
+        measurement: Measurement,
+        dt: float,
+        *,
+        hold_integrators: bool = False,
+    ) -> ControlOutput:
+        """Real-time path."""
+        parts = self._pd(reference, measurement)
+        u = parts["proportional"] + parts["derivative"] + parts["feedforward"]
+        return ControlOutput(u, parts)
+
+
+def smooth_dead_zone_inverse(
+    v: FloatArray,
+    d_left: FloatArray,
+    d_right: FloatArray,
+    half_width: FloatArray,
+    smoothing: FloatArray,
+) -> FloatArray:
+    """The smooth dead-zone (and hysteresis) inverse, after Deng, Yao and Ma (2017).
+
+    For the valve nonlinearity of eq 10 (a dead zone [D_l, D_r], D_l <= 0 <= D_r, followed by
+    a play of total width D_w = 2 ``half_width``), the command that makes the valve signal
+    sigma equal to the wanted ``v`` is u = v + D_r + D_w/2 for v > 0 (rising) and
+    u = v + D_l - D_w/2 for v < 0. The switch between the two is smoothed:
+
+        u = v + (D_r + D_w/2) phi_r(v) + (D_l - D_w/2) phi_l(v),
+        phi_r(v) = (1 + tanh(v / eps)) / 2,  phi_l = 1 - phi_r
+
+    (Deng et al.'s phi_r = e^(v/eps) / (e^(v/eps) + e^(-v/eps)) is the same function). At
+    v = 0, u = (D_l + D_r) / 2, inside the dead zone, and |u - exact inverse| <= (D_r - D_l +
+    D_w) / (1 + e^(2|v|/eps)). The hysteresis part is exact while the command keeps its
+    direction and over-compensates by up to D_w right after a reversal. Element-wise.
+    """
+    phi_r = 0.5 * (1.0 + np.tanh(v / smoothing))
+    return v + (d_right + half_width) * phi_r + (d_left - half_width) * (1.0 - phi_r)
+
+
+@dataclass(frozen=True)
+class DeadZoneParams:
+    """Valve nonlinearity to compensate, per joint: dead_zone (n, 2) of (D_l, D_r), the
+    hysteresis width D_w (n,) (all in command units), and the smoothing eps (n,)."""
+
+    dead_zone: FloatArray
+    hysteresis: FloatArray
+    smoothing: FloatArray
+
+    def __post_init__(self) -> None:
+        dz = np.asarray(self.dead_zone, float).reshape(-1, 2)
+        hw = np.asarray(self.hysteresis, float)
+        eps = np.asarray(self.smoothing, float)
+        if np.any(dz[:, 0] > 0.0) or np.any(dz[:, 1] < 0.0) or np.any(np.abs(dz) >= 1.0):
+            raise ValueError(f"dead zones must satisfy -1 < D_l <= 0 <= D_r < 1, got {dz}")
+        if np.any(hw < 0.0) or np.any(~(eps > 0.0)):
+            raise ValueError("hysteresis must be >= 0 and smoothing > 0")
+        object.__setattr__(self, "dead_zone", dz)
+        object.__setattr__(self, "hysteresis", hw)
+        object.__setattr__(self, "smoothing", eps)
+
+    @classmethod
+    def from_machine(cls, machine: MachineDescription, smoothing: float = 0.05) -> DeadZoneParams:
+        """The plant section's eq 10 parameters (``plant.valves.<joint>.dead_zone`` and
+        ``hysteresis``). A description without a plant section needs explicit values."""
+        if machine.plant is None:
+            raise ConfigError(
+                machine.source, "plant.valves", "no plant section: give the dead zones explicitly"
+            )
+        valves = machine.plant.valves
+        return cls(
+            np.array([v.dead_zone for v in valves], float),
+            np.array([v.hysteresis for v in valves], float),
+            np.full(len(valves), smoothing),
+        )
+
+
+class DeadZoneCompensatedPD(PDController):
+    """PD plus the smooth dead-zone inverse: u = inverse(direction * w) (the paper's
+    "PD controller with compensation [b27]"; see :func:`smooth_dead_zone_inverse`).
+
+    ``scale`` (0..1, per joint or one number) compensates that fraction of the dead zone and
+    hysteresis (1: all). On the emulated excavator the arm does best at 0.5: its load
+    overruns (the meter-out edge lets it fall under gravity), so below the nominal dead zone
+    it already moves and full compensation makes it limit-cycle around small commands.
+    Components: ``proportional``, ``derivative``, ``feedforward``, ``compensation`` (u - v).
+    """
+
+    def __init__(
+        self,
+        gains: PDGains,
+        direction: FloatArray,
+        params: DeadZoneParams,
+        *,
+        scale: float | FloatArray = 1.0,
+    ) -> None:
+        super().__init__(gains, direction)
+        scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
+        if np.any(~((scale >= 0.0) & (scale <= 1.0))):
+            raise ValueError(f"scale must be in [0, 1], got {scale}")
+        self.params = params
+        self.scale = scale
+        self._d_left = scale * params.dead_zone[:, 0]
+        self._d_right = scale * params.dead_zone[:, 1]
+        self._half = scale * 0.5 * params.hysteresis
+        self._eps = params.smoothing
+
+    @classmethod
+    def from_machine(  # type: ignore[override]
+        cls, machine: MachineDescription, gains: PDGains, params: DeadZoneParams | None = None
+    ) -> DeadZoneCompensatedPD:
+        return cls(
+            gains,
+            joint_directions(Kinematics.from_machine(machine)),
+            params or DeadZoneParams.from_machine(machine),
+        )
+
+    def update(
+        self,
+        reference: Reference,
+        measurement: Measurement,
+        dt: float,
+        *,
+        hold_integrators: bool = False,
+    ) -> ControlOutput:
+        """Real-time path."""
+        parts = self._pd(reference, measurement)
+        v = parts["proportional"] + parts["derivative"] + parts["feedforward"]
+        u = smooth_dead_zone_inverse(v, self._d_left, self._d_right, self._half, self._eps)
+        parts["compensation"] = u - v
+        return ControlOutput(u, parts)
+
+
+# --- configuration ---------------------------------------------------------------------------
+
+CONTROLLER_KINDS = ("pd", "pd_compensated")
+
+
+def controller_from_config(
+    data: Section | Mapping, machine: MachineDescription, *, source: str = "<controller>"
+) -> PDController:
+    """Build a controller from the daemon YAML's ``controller`` section.
+
+    Keys: ``kind`` (``pd`` or ``pd_compensated``); gains either ``paper_gains``
+    (``simulation`` or ``experiment``, with optional ``paper_error_unit``: ``deg``/``rad``)
+    or ``kp`` (u/rad), ``kd`` (u s/rad), ``kff`` (u s/rad), each one number or a map joint ->
+    number (defaults: :data:`DEFAULT_GAINS`). For ``pd_compensated``: optional ``dead_zone``
+    (map joint -> [D_l, D_r]), ``hysteresis`` (map joint -> D_w or one number), ``smoothing``
+    (eps, default 0.05), ``scale`` (0..1, one number or per joint); dead zone and hysteresis
+    default to the machine's plant section.
+    """
+    sec = data if isinstance(data, Section) else Section(data, source)
+    joints = machine.joint_names
+    kind = sec.string("kind", choices=CONTROLLER_KINDS)
+    base = DEFAULT_GAINS
+    if sec.has("paper_gains"):
+        preset = PAPER_GAINS[sec.string("paper_gains", choices=tuple(PAPER_GAINS))]
+        unit = sec.string("paper_error_unit", "deg", choices=("deg", "rad"))
+        base = gains_from_paper(preset["kp"], preset["kd"], error_unit=unit)
+    gains = PDGains(
+        per_joint_values(sec, "kp", joints, base.kp, ge=0.0),
+        per_joint_values(sec, "kd", joints, base.kd, ge=0.0),
+        per_joint_values(sec, "kff", joints, base.kff, ge=0.0),
+    )
+    direction = joint_directions(Kinematics.from_machine(machine))
+    if kind == "pd":
+        sec.done()
+        return PDController(gains, direction)
+    if machine.plant is not None:
+        default = DeadZoneParams.from_machine(machine)
+        dz0, hw0 = default.dead_zone, default.hysteresis
+    else:
+        if not sec.has("dead_zone"):
+            raise sec.error("dead_zone", "required: the machine description has no plant section")
+        dz0, hw0 = np.zeros((len(joints), 2)), np.zeros(len(joints))
+    try:
+        params = DeadZoneParams(
+            per_joint_pairs(sec, "dead_zone", joints, dz0),
+            per_joint_values(sec, "hysteresis", joints, hw0, ge=0.0, lt=1.0),
+            per_joint_values(sec, "smoothing", joints, np.full(len(joints), 0.05), gt=0.0),
+        )
+    except ValueError as exc:
+        raise sec.error("dead_zone", str(exc)) from None
+    scale = per_joint_values(sec, "scale", joints, np.ones(len(joints)), ge=0.0, le=1.0)
+    sec.done()
+    return DeadZoneCompensatedPD(gains, direction, params, scale=scale)

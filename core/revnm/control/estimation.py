@@ -1,0 +1,211 @@
+"""Joint rate and acceleration estimates from the sampled angles, and the :class:`Measurement`.
+
+The cab sends angles only (inclinometers, PROTOCOL.md State); the PD's derivative term and the
+third-order controller (eq 16-21: x2 = qd, x3 = qdd) need rates and accelerations. They come
+from a causal Savitzky-Golay filter: at each sample, a least-squares polynomial of degree
+``degree`` through the last ``window`` samples, differentiated at the newest sample.
+
+Why this filter: for signals that are locally polynomial of degree <= ``degree`` it has no lag
+and no bias (a ramp or a parabola is differentiated exactly), it needs no tuning beyond the
+window, and with a window of 7 samples (0.3 s at 20 Hz) and degree 2 its noise gain is small:
+for white angle noise of std s the rate noise is 0.68 s / T and the acceleration noise
+0.22 s / T^2 (T the period; checked in the tests). With the default inclinometers
+(0.02 deg = 3.5e-4 rad; the arm angle is a difference of two, sqrt(2) more) that is about
+0.005 rad/s and 0.03 rad/s^2 for the boom. The price: a bias from the third derivative,
+which the quadratic cannot follow; the rate is still within 0.3 % on the paper's
+0.1 Hz circle, while the acceleration (the fit's curvature) lags by about half the window,
+0.15 s.
+
+Irregular sample times (a lost state) are handled by fitting on the actual times; a gap over
+``max_gap`` s, or time going backwards (a new cab epoch), restarts the history. With fewer
+samples than ``degree + 1`` the degree drops (1 sample: rate 0).
+
+Real-time path: :meth:`DerivativeEstimator.update` and :meth:`MeasurementFilter.update` run
+every tick (the uniform-spacing case uses precomputed weights; a fresh least-squares fit only
+after a lost sample).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from revnm.config import Section
+from revnm.protocol.messages import StateMessage
+
+__all__ = ["DerivativeEstimator", "Measurement", "MeasurementFilter"]
+
+FloatArray = np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """What the controller knows at one sample instant (joint order of the machine).
+
+    | field          | shape      | unit                                                    |
+    | -------------- | ---------- | ------------------------------------------------------- |
+    | t              | scalar     | s, the state's sample instant (cab clock)               |
+    | q              | (n,)       | rad, measured joint angles                              |
+    | qd             | (n,)       | rad/s, estimated (:class:`DerivativeEstimator`)         |
+    | qdd            | (n,)       | rad/s^2, estimated                                      |
+    | u_applied      | (n,)       | the valve command the cab applies now, -1..1            |
+    | pressures      | (n, 2)     | Pa, [cap, rod] per joint; NaN where not reported; None  |
+    |                |            | when the state has no pressures                         |
+    | supply_pressure| scalar     | Pa, pump supply pressure, None when not reported        |
+    | displacement   | scalar     | pump displacement fraction 0..1, None when not reported |
+
+    The measured history the hybrid RevNM controller needs (its h of Fig. "RevNM": lagged
+    x1, x2, x3) is kept by that controller from the measurements it is handed each tick.
+    """
+
+    t: float
+    q: FloatArray
+    qd: FloatArray
+    qdd: FloatArray
+    u_applied: FloatArray
+    pressures: FloatArray | None = None
+    supply_pressure: float | None = None
+    displacement: float | None = None
+
+
+def _weights(offsets: FloatArray, degree: int) -> FloatArray:
+    """Rows (d/dt, d^2/dt^2) of the least-squares fit at offset 0, shape (2, len(offsets))."""
+    v = np.vander(offsets, degree + 1, increasing=True)  # columns 1, x, x^2, ...
+    pinv = np.linalg.pinv(v)
+    out = np.zeros((2, offsets.size))
+    if degree >= 1:
+        out[0] = pinv[1]
+    if degree >= 2:
+        out[1] = 2.0 * pinv[2]
+    return out
+
+
+class DerivativeEstimator:
+    """Causal Savitzky-Golay rate and acceleration estimates (see the module docstring).
+
+    Parameters:
+        n_joints: number of joints.
+        period: nominal sampling period, s (0.05).
+        window: samples in the fit (>= 2; default 7).
+        degree: polynomial degree (1 or 2; default 2; below 2 the acceleration is 0).
+        max_gap: s; a longer gap between samples restarts the history (default 0.3 s).
+    """
+
+    def __init__(
+        self,
+        n_joints: int,
+        *,
+        period: float = 0.05,
+        window: int = 7,
+        degree: int = 2,
+        max_gap: float = 0.3,
+    ) -> None:
+        if window < 2 or degree not in (1, 2) or degree >= window:
+            raise ValueError(f"need window >= 2 and degree 1 or 2 below it, got {window}, {degree}")
+        self.n_joints = n_joints
+        self.period = period
+        self.window = window
+        self.degree = degree
+        self.max_gap = max_gap
+        self._t = [0.0] * window  # sample times, newest last (floats: cheap to compare)
+        self._q = np.zeros((window, n_joints))
+        self._count = 0
+        # weights for k samples on the uniform grid, newest last: offsets -(k-1)T .. 0
+        self._uniform = {
+            k: _weights(np.arange(-(k - 1), 1) * period, min(degree, k - 1))
+            for k in range(2, window + 1)
+        }
+
+    @classmethod
+    def from_config(cls, sec: Section, n_joints: int, period: float) -> DerivativeEstimator:
+        """Keys (optional): ``window`` (samples), ``degree`` (1 or 2), ``max_gap`` (s)."""
+        out = cls(
+            n_joints,
+            period=period,
+            window=sec.integer("window", 7, ge=2, le=50),
+            degree=sec.integer("degree", 2, ge=1, le=2),
+            max_gap=sec.number("max_gap", 0.3, gt=0.0),
+        )
+        sec.done()
+        return out
+
+    def reset(self) -> None:
+        self._count = 0
+
+    def update(self, t: float, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Add the sample (t s, q rad); return (qd rad/s, qdd rad/s^2) at t. Real-time path."""
+        t = float(t)
+        times = self._t
+        if self._count and not 0.0 < t - times[-1] <= self.max_gap:
+            self._count = 0
+        # shift the history by one (window is small: a copy is cheaper than index juggling)
+        del times[0]
+        times.append(t)
+        self._q[:-1] = self._q[1:]
+        self._q[-1] = q
+        self._count = min(self._count + 1, self.window)
+        k = self._count
+        if k < 2:
+            zero = np.zeros(self.n_joints)
+            return zero, zero.copy()
+        tol = 0.01 * self.period
+        recent = times[-k:]
+        if all(abs(b - a - self.period) <= tol for a, b in itertools.pairwise(recent)):
+            w = self._uniform[k]
+        else:  # a lost sample: fit on the actual times
+            w = _weights(np.array(recent) - t, min(self.degree, k - 1))
+        est = w @ self._q[-k:]
+        return est[0], est[1]
+
+
+class MeasurementFilter:
+    """Turns accepted states into :class:`Measurement` objects (joint order ``joints``)."""
+
+    def __init__(self, joints: Sequence[str], estimator: DerivativeEstimator) -> None:
+        self.joints = tuple(joints)
+        self.estimator = estimator
+
+    def reset(self) -> None:
+        self.estimator.reset()
+
+    def update(
+        self,
+        t: float,
+        q: FloatArray,
+        u_applied: FloatArray,
+        pressures: FloatArray | None = None,
+        supply_pressure: float | None = None,
+        displacement: float | None = None,
+    ) -> Measurement:
+        """One sample from arrays (rad, -1..1, Pa, fraction). Real-time path."""
+        q = np.array(q, dtype=float)
+        qd, qdd = self.estimator.update(t, q)
+        return Measurement(
+            t=float(t),
+            q=q,
+            qd=qd,
+            qdd=qdd,
+            u_applied=np.array(u_applied, dtype=float),
+            pressures=pressures,
+            supply_pressure=supply_pressure,
+            displacement=displacement,
+        )
+
+    def update_from_state(self, state: StateMessage) -> Measurement:
+        """One sample from an accepted state message. Real-time path."""
+        q = np.array([state.q[j] for j in self.joints])
+        u = np.array([state.u[j] for j in self.joints])
+        pressures = None
+        if state.p is not None:
+            pressures = np.full((len(self.joints), 2), math.nan)
+            for i, j in enumerate(self.joints):
+                if j in state.p:
+                    pressures[i] = state.p[j]
+        supply = displacement = None
+        if state.pump is not None:
+            supply, displacement = float(state.pump.p), float(state.pump.disp)
+        return self.update(state.t, q, u, pressures, supply, displacement)

@@ -1,0 +1,393 @@
+"""The control loop: one accepted state in, one command decision out (sans-IO).
+
+:class:`ControlLoop` composes the control layer so the daemon's asyncio shell only moves
+bytes and reads clocks::
+
+    events = link.receive_datagram(data, now)
+    for event in events:
+        if isinstance(event, StateAccepted):
+            tick = loop.on_state(event)                 # real-time path
+            send(link.command_for(event.state, tick.mode, tick.u, now))
+            telemetry.write(tick.record())
+        elif not isinstance(event, Dropped):
+            for tr in loop.handle(event): log(tr)       # StreamStarted, Armed, LinkLost ...
+    # and from handle_timer(now): loop.handle(LinkLost / Disarmed); send SendHold datagrams
+
+Per accepted state, in order:
+
+1. the measurement: angles from the state, rates and accelerations from the estimator
+   (:mod:`revnm.control.estimation`);
+2. the plausibility checks (:mod:`revnm.control.checks`), then the supervisor
+   (:mod:`revnm.control.supervisor`) with the state's status, the link's ``armed`` and the
+   issues found;
+3. on entering RUNNING (first time, or after any hold): the limiter counts its slew limit from
+   the cab's applied command, the controller and start logic are reset, and the plan is made:
+   the task preceded by an approach from where the machine stands; after a hold, the clock
+   resumes where it stopped, or, when the machine is farther than ``resume_tolerance`` from
+   the reference there, a new approach leads back to it (:func:`resume_plan`);
+4. while RUNNING: the start logic caps the clock (:mod:`revnm.control.start_logic`), the
+   clock advances on the state's ``t`` (:mod:`revnm.control.clock`), the reference is
+   sampled and time-scaled by the clock rate, the controller computes the command, the
+   limiter shapes it; past the plan's end the supervisor is told TaskFinished;
+5. the command mode: ``drive`` only while RUNNING on an armed link.
+
+Not real-time: construction, :meth:`ControlLoop.from_config`, and the planning on entering
+RUNNING (a few closed-form segments, no search). Everything else here is real-time path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from revnm.config import Section
+from revnm.control.checks import CheckLimits, SensorChecker
+from revnm.control.clock import PauseReason, TrajectoryClock
+from revnm.control.controllers import (
+    Controller,
+    ControlOutput,
+    DeadZoneCompensatedPD,
+    controller_from_config,
+    joint_directions,
+)
+from revnm.control.estimation import DerivativeEstimator, Measurement, MeasurementFilter
+from revnm.control.limits import CommandLimiter, LimitedCommand
+from revnm.control.start_logic import StartConfig, StartLogic, StartStatus
+from revnm.control.supervisor import (
+    ModelFault,
+    Reset,
+    StartTimeout,
+    State,
+    StateReceived,
+    Supervisor,
+    SupervisorInput,
+    TaskFinished,
+    Transition,
+)
+from revnm.control.trajectory import (
+    ApproachLimits,
+    Reference,
+    Trajectory,
+    resume_plan,
+    task_from_config,
+    with_approach,
+)
+from revnm.kinematics import Kinematics
+from revnm.machine import MachineDescription
+from revnm.protocol.events import LinkLost, LinkResumed, StateAccepted, StreamStarted
+from revnm.protocol.messages import Mode, StatusBits
+
+__all__ = ["ControlLoop", "LoopSettings", "TickResult"]
+
+FloatArray = np.ndarray
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """approach: limits of approach segments; resume_tolerance: rad, farthest joint error at
+    which a resume continues the plan without a new approach; resume_ramp: s, ramp-in of
+    the rest of the plan after such an approach."""
+
+    approach: ApproachLimits
+    resume_tolerance: float = 0.02
+    resume_ramp: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class TickResult:
+    """One tick's decision and everything that led to it (telemetry: :meth:`record`).
+
+    mode: the command mode to send; u: joint -> command for ``drive``, None for ``hold``.
+    The other fields are None on ticks that did not drive the controller (not RUNNING).
+    """
+
+    mode: Mode
+    u: Mapping[str, float] | None
+    state: State
+    transitions: tuple[Transition, ...]
+    measurement: Measurement
+    issues: tuple[str, ...]
+    tau: float
+    clock_rate: float
+    reference: Reference | None = None
+    output: ControlOutput | None = None
+    limited: LimitedCommand | None = None
+    start: StartStatus | None = None
+
+    def record(self, joints: tuple[str, ...]) -> dict[str, float | str]:
+        """A flat record (str -> float or str) for the telemetry file. Real-time path."""
+        m = self.measurement
+        rec: dict[str, float | str] = {
+            "t": m.t,
+            "state": str(self.state),
+            "mode": str(self.mode),
+            "tau": self.tau,
+            "clock_rate": self.clock_rate,
+            "start_phase": "" if self.start is None else str(self.start.phase),
+            "start_time": 0.0 if self.start is None else self.start.time_in_phase,
+            "limits": "" if self.limited is None else ",".join(self.limited.active(joints)),
+            "issues": "; ".join(self.issues),
+            "transitions": "; ".join(
+                f"{tr.previous}->{tr.state}: {tr.reason}" for tr in self.transitions if tr.changed
+            ),
+        }
+        for i, j in enumerate(joints):
+            rec[f"q.{j}"] = float(m.q[i])
+            rec[f"qd.{j}"] = float(m.qd[i])
+            rec[f"u_applied.{j}"] = float(m.u_applied[i])
+            if self.reference is not None:
+                rec[f"q_ref.{j}"] = float(self.reference.q[i])
+                rec[f"qd_ref.{j}"] = float(self.reference.qd[i])
+            if self.output is not None:
+                rec[f"u_requested.{j}"] = float(self.output.u[i])
+                for name, part in self.output.components.items():
+                    rec[f"{name}.{j}"] = float(part[i])
+            if self.limited is not None:
+                rec[f"u.{j}"] = float(self.limited.u[i])
+        if self.reference is not None and self.reference.p is not None:
+            rec["p_ref.x"], rec["p_ref.y"] = (float(v) for v in self.reference.p)
+        return rec
+
+
+class ControlLoop:
+    """See the module docstring. Parts left out are built from the machine with defaults."""
+
+    def __init__(
+        self,
+        machine: MachineDescription,
+        task: Trajectory,
+        controller: Controller,
+        *,
+        limiter: CommandLimiter | None = None,
+        start_logic: StartLogic | None = None,
+        checker: SensorChecker | None = None,
+        estimator: DerivativeEstimator | None = None,
+        supervisor: Supervisor | None = None,
+        clock: TrajectoryClock | None = None,
+        settings: LoopSettings | None = None,
+    ) -> None:
+        self.machine = machine
+        self.joints = machine.joint_names
+        self.kin = Kinematics.from_machine(machine)
+        n = len(self.joints)
+        self.task = task
+        self.controller = controller
+        self.limiter = limiter or CommandLimiter.from_machine(machine)
+        self.start_logic = start_logic or StartLogic(
+            _dead_zone_for_start(machine, controller), joint_directions(self.kin)
+        )
+        self.checker = checker or SensorChecker(
+            self.kin, self.joints, period=machine.sampling_period
+        )
+        self.measurements = MeasurementFilter(
+            self.joints,
+            estimator or DerivativeEstimator(n, period=machine.sampling_period),
+        )
+        self.supervisor = supervisor or Supervisor()
+        self.clock = clock or TrajectoryClock(max_step=5 * machine.sampling_period)
+        self.settings = settings or LoopSettings(ApproachLimits.default(n))
+        self.plan: Trajectory | None = None
+        self._t_last: float | None = None
+        self.clock.pause(PauseReason.NOT_RUNNING)
+
+    @classmethod
+    def from_config(
+        cls, data: Section | Mapping, machine: MachineDescription, *, source: str = "<control>"
+    ) -> ControlLoop:
+        """Build the loop from the daemon YAML's control section.
+
+        Sub-sections (all but ``task`` and ``controller`` optional): ``task``
+        (:func:`revnm.control.trajectory.task_from_config`), ``controller``
+        (:func:`revnm.control.controllers.controller_from_config`), ``approach``
+        (:meth:`ApproachLimits.from_config`), ``limits`` (:meth:`CommandLimiter.from_config`),
+        ``start`` (:meth:`StartConfig.from_config`), ``checks`` (:meth:`CheckLimits.from_config`),
+        ``estimator`` (:meth:`DerivativeEstimator.from_config`), and the keys
+        ``rearm_count`` (states), ``clock_ramp`` (s), ``resume_tolerance`` (rad),
+        ``resume_ramp`` (s).
+        """
+        sec = data if isinstance(data, Section) else Section(data, source)
+        kin = Kinematics.from_machine(machine)
+        joints, n, period = machine.joint_names, len(machine.joints), machine.sampling_period
+        task = task_from_config(sec.section("task"), kin, joints)
+        controller = controller_from_config(sec.section("controller"), machine)
+        approach = ApproachLimits.from_config(sec.section("approach", None), joints)
+        limiter = CommandLimiter.from_config(sec.section("limits", None), machine)
+        start_cfg = StartConfig.from_config(sec.section("start", None))
+        checks = CheckLimits.from_config(sec.section("checks", None))
+        estimator = DerivativeEstimator.from_config(sec.section("estimator", None), n, period)
+        settings = LoopSettings(
+            approach,
+            resume_tolerance=sec.number("resume_tolerance", 0.02, gt=0.0),
+            resume_ramp=sec.number("resume_ramp", 1.0, ge=0.0),
+        )
+        supervisor = Supervisor(sec.integer("rearm_count", 20, ge=1))
+        clock = TrajectoryClock(
+            ramp_time=sec.number("clock_ramp", 1.0, gt=0.0), max_step=5 * period
+        )
+        sec.done()
+        return cls(
+            machine,
+            task,
+            controller,
+            limiter=limiter,
+            start_logic=StartLogic(
+                _dead_zone_for_start(machine, controller), joint_directions(kin), start_cfg
+            ),
+            checker=SensorChecker(kin, joints, checks, period=period),
+            estimator=estimator,
+            supervisor=supervisor,
+            clock=clock,
+            settings=settings,
+        )
+
+    # --- inputs other than states ----------------------------------------------------------
+
+    def handle(self, event: SupervisorInput) -> list[Transition]:
+        """Feed a link event (not StateAccepted: use :meth:`on_state`) or an own input
+        (Ready, TickOverrun, Reset, ...); return the transitions to log."""
+        if isinstance(event, StateAccepted | StateReceived):
+            raise TypeError("feed states through on_state() / on_measurement()")
+        if isinstance(event, LinkLost):
+            self.clock.pause(PauseReason.LINK_LOST)
+        elif isinstance(event, LinkResumed | StreamStarted):
+            self.clock.resume(PauseReason.LINK_LOST)
+            if isinstance(event, StreamStarted):  # another cab run: no history carries over
+                self.checker.reset()
+                self.measurements.reset()
+                self._t_last = None
+        transition = self.supervisor.handle(event)
+        if isinstance(event, Reset):
+            self.plan = None  # the task starts over (with a new approach) when running again
+        self._after(transition)
+        return [transition]
+
+    def set_task(self, task: Trajectory) -> None:
+        """Replace the task; it starts (with a new approach) the next time RUNNING is entered."""
+        self.task = task
+        self.plan = None
+
+    # --- one accepted state -----------------------------------------------------------------
+
+    def on_state(self, accepted: StateAccepted) -> TickResult:
+        """One accepted state (and the link's ``armed``). Real-time path."""
+        m = self.measurements.update_from_state(accepted.state)
+        return self.on_measurement(m, accepted.state.status, accepted.armed)
+
+    def measure(
+        self,
+        t: float,
+        q: FloatArray,
+        u_applied: FloatArray,
+        pressures: FloatArray | None = None,
+        supply_pressure: float | None = None,
+        displacement: float | None = None,
+    ) -> Measurement:
+        """A measurement from arrays (in-process loops without messages). Real-time path."""
+        return self.measurements.update(t, q, u_applied, pressures, supply_pressure, displacement)
+
+    def on_measurement(self, m: Measurement, status: StatusBits, armed: bool) -> TickResult:
+        """One tick from a measurement, the state's status bits and the link's ``armed``.
+
+        Real-time path.
+        """
+        dt = self.machine.sampling_period if self._t_last is None else m.t - self._t_last
+        self._t_last = m.t
+        issues = self.checker.check(m)
+        sup = self.supervisor
+        was_running = sup.state is State.RUNNING
+        transitions = [sup.handle(StateReceived(status, armed, issues))]
+        self._after(transitions[-1])
+        if sup.state is not State.RUNNING:
+            self.clock.update(m.t)  # paused: keeps its anchor, never catches up
+            return self._result(m, transitions, issues)
+
+        if not was_running:
+            self._enter_running(m)
+        assert self.plan is not None  # made on entering RUNNING
+        lead = self.plan.sample(self.clock.tau).q - m.q  # where the reference stands now
+        start = self.start_logic.update(m.t, m.u_applied, m.qd, lead)
+        if start.timed_out:
+            transitions.append(sup.handle(StartTimeout(start.time_in_phase)))
+            self._after(transitions[-1])
+            self.clock.update(m.t)
+            return self._result(m, transitions, issues, start=start)
+
+        tau = self.clock.update(m.t, start.clock_cap)
+        reference = self.plan.sample(tau).time_scaled(self.clock.rate, self.clock.rate_dot)
+        output = self.controller.update(reference, m, dt, hold_integrators=start.hold_integrators)
+        if output.fault is not None:
+            transitions.append(sup.handle(ModelFault(output.fault)))
+        limited = self.limiter.apply(output.u, m.q, dt)
+        if limited.invalid.any():
+            transitions.append(sup.handle(ModelFault("controller output not finite")))
+        if tau >= self.plan.duration:
+            transitions.append(sup.handle(TaskFinished()))
+            self._after(transitions[-1])
+        return self._result(m, transitions, issues, reference, output, limited, start)
+
+    # --- internals --------------------------------------------------------------------------
+
+    def _after(self, transition: Transition) -> None:
+        if transition.left(State.RUNNING):
+            self.clock.pause(PauseReason.NOT_RUNNING)
+
+    def _enter_running(self, m: Measurement) -> None:
+        """Resume rule and planning (not real-time: runs once per start or resume)."""
+        self.limiter.reset(m.u_applied)
+        self.controller.reset()
+        self.start_logic.reset()
+        settings = self.settings
+        if self.plan is None:
+            self.plan = with_approach(self.kin, self.task, m.q, settings.approach)
+            self.clock.reset(0.0)
+        else:
+            tau = self.clock.tau
+            if float(np.max(np.abs(self.plan.sample(tau).q - m.q))) > settings.resume_tolerance:
+                self.plan = resume_plan(
+                    self.kin, self.plan, tau, m.q, settings.approach, ramp=settings.resume_ramp
+                )
+                self.clock.reset(0.0)
+        self.clock.resume(PauseReason.NOT_RUNNING)
+
+    def _result(
+        self,
+        m: Measurement,
+        transitions: list[Transition],
+        issues: tuple[str, ...],
+        reference: Reference | None = None,
+        output: ControlOutput | None = None,
+        limited: LimitedCommand | None = None,
+        start: StartStatus | None = None,
+    ) -> TickResult:
+        mode = self.supervisor.command_mode()
+        u = None
+        if mode is Mode.DRIVE and limited is not None:
+            u = {j: float(limited.u[i]) for i, j in enumerate(self.joints)}
+        elif mode is Mode.DRIVE:  # cannot happen: RUNNING always computes a command
+            mode = Mode.HOLD
+        return TickResult(
+            mode=mode,
+            u=u,
+            state=self.supervisor.state,
+            transitions=tuple(transitions),
+            measurement=m,
+            issues=issues,
+            tau=self.clock.tau,
+            clock_rate=self.clock.rate,
+            reference=reference,
+            output=output,
+            limited=limited,
+            start=start,
+        )
+
+
+def _dead_zone_for_start(machine: MachineDescription, controller: Controller) -> FloatArray:
+    """Dead zones the start logic calls "commanded" beyond: the compensator's, else the
+    machine's plant section, else none."""
+    if isinstance(controller, DeadZoneCompensatedPD):
+        return controller.params.dead_zone
+    if machine.plant is not None:
+        return np.array([v.dead_zone for v in machine.plant.valves], float)
+    return np.zeros((len(machine.joints), 2))
