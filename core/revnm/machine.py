@@ -167,10 +167,16 @@ class MachineDescription:
         return self.plant
 
 
+def is_machine_path(text: str) -> bool:
+    """True when `text` is a path (has a ``/`` or ends in ``.yaml`` / ``.yml``), False for a
+    bare name (``excavator-39t``), which means a shipped description."""
+    return "/" in text or text.endswith((".yaml", ".yml"))
+
+
 def resolve_machine_path(name_or_path: str | Path) -> Path:
     """A bare name (``excavator-39t``) means a shipped description; anything else is a path."""
     text = str(name_or_path)
-    if "/" not in text and not text.endswith((".yaml", ".yml")):
+    if not is_machine_path(text):
         return MACHINES_DIR / f"{text}.yaml"
     return Path(text)
 

@@ -3,8 +3,9 @@
 Why CSV: numpy (``np.genfromtxt(path, delimiter=",", names=True)``), pandas (``read_csv``) and
 a spreadsheet read it without our code. Why a thread: the control path only puts a tuple on
 a queue (no disk access on the real-time path); the writer thread writes each row with one
-``write()`` on an unbuffered file (text cells are never quoted: commas in them become ";"), so the rows already handed to the kernel survive a
+``write()`` on an unbuffered file, so the rows already handed to the kernel survive a
 ``kill -9`` of the daemon: at most the rows still queued (normally none or one) are lost.
+Text cells are never quoted (commas in them become ";"), so numpy's plain reader works.
 """
 
 from __future__ import annotations
@@ -30,10 +31,18 @@ class TelemetryWriter:
         self.path = Path(path)
         self.columns = tuple(columns)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        header = ",".join(self.columns)
         fresh = not self.path.exists() or self.path.stat().st_size == 0
+        if not fresh:
+            with open(self.path, encoding="utf-8", errors="replace") as existing:
+                if existing.readline().rstrip("\n") != header:
+                    raise ValueError(
+                        f"{self.path}: holds telemetry with other columns; "
+                        "append only to a file of the same controller, or choose a new file"
+                    )
         self._file = open(self.path, "ab", buffering=0)  # noqa: SIM115 (closed by the thread)
         if fresh:
-            self._file.write((",".join(self.columns) + "\n").encode())
+            self._file.write((header + "\n").encode())
         self._queue: queue.Queue = queue.Queue(maxsize=capacity)
         self.dropped = 0
         self.written = 0

@@ -44,7 +44,7 @@ class Actuators:
         self._valves: Sequence[FaultSpec] = scenario.of(Component.VALVE)
         self._pumps: Sequence[FaultSpec] = scenario.of(Component.PUMP)
         self._frozen: dict[int, float] = {}  # fault index -> frozen spool position
-        self.inexact_periods = 0  #: periods integrated step by step (see module docstring)
+        self._inexact_steps = 0  # integration steps done one by one (see module docstring)
 
     def warm_up(self, state: PlantState) -> None:
         """Load (or compile) the integrator before the first tick, on a throwaway copy."""
@@ -59,12 +59,18 @@ class Actuators:
         return sum({1 << f.joint for f in self._valves if active[f.index]})
 
     @property
+    def inexact_periods(self) -> float:
+        """Periods integrated step by step (a split period counts by its share)."""
+        return self._inexact_steps / self.params.steps_per_period
+
+    @property
     def pump_failed(self) -> bool:
         """A pump failure is active in the current period."""
         return any(self._scenario.active[f.index] for f in self._pumps)
 
-    def advance(self, state: PlantState, u: np.ndarray) -> PlantState:
-        """The plant state one period later with valve command `u` (2,) held. Real-time path."""
+    def advance(self, state: PlantState, u: np.ndarray, steps: int | None = None) -> PlantState:
+        """The plant state one period (or ``steps`` integration steps) later with valve
+        command `u` (2,) held. Real-time path."""
         active = self._scenario.active
         params = self.failed_pump if self.pump_failed else self.params
         stuck: dict[int, float] = {}
@@ -76,8 +82,9 @@ class Actuators:
                 here = float(state.spool[0, fault.joint])
                 self._frozen[fault.index] = fault.params.get("position", here)
             stuck[fault.joint] = self._frozen[fault.index]
+        n = params.steps_per_period if steps is None else steps
         if not stuck:
-            return advance(params, state, u)
+            return advance(params, state, u, steps=n)
 
         u = np.array(u, dtype=float)
         spool = np.array(state.spool[0])
@@ -89,9 +96,9 @@ class Actuators:
             exact = exact and joint_exact
         frozen = state.with_values(spool=spool, sigma=sigma)
         if exact:
-            return advance(params, frozen, u)
-        self.inexact_periods += 1
-        for _ in range(params.steps_per_period):
+            return advance(params, frozen, u, steps=n)
+        self._inexact_steps += n
+        for _ in range(n):
             frozen = advance(params, frozen, u, steps=1)
             values = np.array(frozen.spool[0])
             values[list(stuck)] = list(stuck.values())

@@ -13,14 +13,18 @@ One sampling period k (sample instant ``t = t0 + k * period``):
    read at t (plant state x_k) through the sensor faults; a state datagram is built (unless
    the sensor bus is down) and offered to the uplink, which returns what to send now.
 2. Commands arriving during the period go `accept(data, wall, now)` (through the downlink's
-   faults) into the link; they take effect at the next tick (zero-order hold at the sample
-   instants, as the state's ``u`` reports: the command being applied now).
-3. `advance()`: the plant integrates x_k -> x_{k+1} with ``u_k`` held (and the valve / pump
-   faults applied); k += 1.
+   faults) into the link.
+3. `advance()`: the plant integrates x_k -> x_{k+1}: ``u_k`` for the first ``apply_delay``
+   (the cab computer's relay latency, default 5 ms, a whole number of integration steps),
+   then the command in force when `advance` is called (normally the answer to state k) for
+   the rest of the period, with the valve / pump faults applied; k += 1. The state's ``u``
+   reports ``u_k``, the command applied at the sample instant.
 
-Real-time pacing calls `advance` right after `tick`; lockstep calls it once the command
-answering the state has arrived (`answered`) or its wait expired. The same sequence of
-commands therefore gives the same `advance` calls, hence the same trajectory, in both modes.
+Real-time pacing calls `advance` ``apply_delay`` after the tick's deadline, so a command that
+arrives later than that takes effect in the next period, as on the real cab computer;
+lockstep calls it once the command answering the state has arrived (`answered`) or its wait
+expired. The same sequence of commands therefore gives the same `advance` calls, hence the
+same trajectory, in both modes, as long as real-time answers come within ``apply_delay``.
 
 Clocks: `now` is the cab link's clock (watchdog, freshness): the wall clock in real time,
 simulated time ``t`` in lockstep, so that a lockstep loop running faster than real time does
@@ -69,6 +73,11 @@ DROP_REASONS: Final[tuple[str, ...]] = (
 _MODE_CODE: Final = {CabMode.TRIPPED: 0, CabMode.HOLDING: 1, CabMode.DRIVING: 2}
 
 
+APPLY_DELAY: Final = 0.005
+"""s from the sample instant until the cab applies the command answering that state (the
+cab computer relays a command as soon as it arrives; 5 ms covers loopback and a LAN)."""
+
+
 class CabRig:
     """The cab computer and the machine (sans-IO). See the module docstring for one period.
 
@@ -102,6 +111,7 @@ class CabRig:
         recorder: Recorder | None = None,
         params: PlantParams | None = None,
         log: Any = None,
+        apply_delay: float = APPLY_DELAY,
     ) -> None:
         self.machine = machine
         self.params = params or PlantParams.from_machine(machine)
@@ -118,6 +128,9 @@ class CabRig:
         self.actuators = Actuators(self.params, self.scenario)
         self._dropouts = [f.index for f in self.scenario.of(Component.SENSORS)]
         self._max_abs = machine.command.max_abs
+        steps = self.params.steps_per_period
+        self.apply_delay_steps = min(steps, max(0, round(apply_delay / self.params.step)))
+        self.apply_delay = self.apply_delay_steps * self.params.step  #: s, as integrated
 
         q0 = np.zeros(len(self.joints)) if q0 is None else np.asarray(q0, dtype=float)
         self.state: PlantState = initial_state(self.params, q0)
@@ -207,8 +220,17 @@ class CabRig:
         return copies
 
     def advance(self) -> None:
-        """Integrate the plant over period k with its valve command; k += 1. Real-time path."""
-        self.state = self.actuators.advance(self.state, self.u)
+        """Integrate the plant over period k: ``u_k`` for ``apply_delay``, then the command in
+        force now (see the module docstring); k += 1. Real-time path."""
+        head = self.apply_delay_steps
+        tail = self.params.steps_per_period - head
+        answer = self._valve_command()
+        if tail and not np.array_equal(answer, self.u):
+            if head:
+                self.state = self.actuators.advance(self.state, self.u, steps=head)
+            self.state = self.actuators.advance(self.state, answer, steps=tail)
+        else:
+            self.state = self.actuators.advance(self.state, self.u)
         self.k += 1
 
     def skip(self, now: float, wall: float, deadline: float | None = None) -> None:

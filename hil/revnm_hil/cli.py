@@ -13,20 +13,18 @@ import json
 import os
 import signal
 import sys
-import textwrap
 from collections.abc import Mapping, Sequence
 
 from revnm.config import ConfigError
+from revnm.logs import configure_logging
 from revnm_hil.config import (
     ENV_PREFIX,
-    OPTIONS,
+    OPTION_SET,
     HilConfig,
     build_config,
-    format_address,
     load_machine_checked,
     resolve,
 )
-from revnm_hil.logs import configure_logging
 
 __all__ = ["main"]
 
@@ -79,38 +77,8 @@ def _parser() -> argparse.ArgumentParser:
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument(
-        "--config",
-        metavar="PATH",
-        help=f"YAML config file (env {ENV_PREFIX}CONFIG); keys are the option names below",
-    )
-    parser.add_argument(
-        "--print-config",
-        action="store_true",
-        help="print the merged configuration (with the origin of every value) as JSON, exit",
-    )
-    for option in OPTIONS:
-        default = option.default
-        if option.name in ("bind", "controller", "control") and default is not None:
-            default = format_address(default)
-        elif option.name == "initial_q":
-            default = ",".join(f"{j}={v}" for j, v in default.items())
-        elif default is None:
-            default = "none"
-        text = textwrap.shorten(option.help, 1000)
-        help_text = f"{text} (env {option.env}; default {default})"
-        if option.boolean:
-            parser.add_argument(
-                option.flag,
-                dest=option.name,
-                action=argparse.BooleanOptionalAction,
-                default=None,
-                help=help_text,
-            )
-        else:
-            parser.add_argument(
-                option.flag, dest=option.name, metavar=option.metavar, help=help_text
-            )
+    OPTION_SET.add_config_arguments(parser)
+    OPTION_SET.add_arguments(parser)
     return parser
 
 
@@ -122,7 +90,7 @@ def main(argv: Sequence[str] | None = None, environ: Mapping[str, str] | None = 
     """Run revnm-hil; returns the exit code (see the module docstring)."""
     args = vars(_parser().parse_args(argv))
     environ = os.environ if environ is None else environ
-    config_file = args.pop("config") or environ.get(ENV_PREFIX + "CONFIG") or None
+    config_file = OPTION_SET.config_file(args.pop("config"), environ)
     print_config = args.pop("print_config")
     try:
         config = build_config(args, environ, config_file)
@@ -132,7 +100,7 @@ def main(argv: Sequence[str] | None = None, environ: Mapping[str, str] | None = 
     if print_config:
         print(json.dumps(config.public(), indent=2, default=str))
         return EXIT_OK
-    log = configure_logging(config.log_level)
+    log = configure_logging(config.log_level, app="revnm-hil")
     try:
         return _run(config, log)
     except ConfigError as error:

@@ -31,7 +31,15 @@ from revnm.protocol import (
 from revnm_hil.config import ENV_PREFIX
 from revnm_hil.control import query
 
-__all__ = ["HilProcess", "Policy", "ScriptedController", "drive_when_armed", "hold_always"]
+__all__ = [
+    "DaemonProcess",
+    "HilProcess",
+    "Policy",
+    "ScriptedController",
+    "ServiceProcess",
+    "drive_when_armed",
+    "hold_always",
+]
 
 Policy = Callable[[StateMessage, bool], tuple[str, Mapping[str, float] | None]]
 """(accepted state, armed) -> (mode, u): what the scripted controller answers."""
@@ -134,13 +142,20 @@ class ScriptedController(asyncio.DatagramProtocol):
                 await self._changed.wait()
 
 
-class HilProcess:
-    """``revnm-hil`` in a subprocess, its JSON log lines collected (see module docstring)."""
+class ServiceProcess:
+    """A service (``revnm-hil``, ``revnm-daemon``) in a subprocess: its JSON log lines are
+    collected and its "ready" event awaited. ``env_prefix``: the service's own environment
+    variables, removed from the inherited environment so the caller's settings never leak in.
+    """
 
-    def __init__(self, *args: str, env: Mapping[str, str] | None = None) -> None:
-        self.argv = [sys.executable, "-m", "revnm_hil.cli", *args]
-        if env is None:  # the caller's REVNM_HIL_* would leak into the run
-            env = {k: v for k, v in os.environ.items() if not k.startswith(ENV_PREFIX)}
+    name = "service"
+
+    def __init__(
+        self, argv: Sequence[str], *, env_prefix: str, env: Mapping[str, str] | None = None
+    ) -> None:
+        self.argv = list(argv)
+        if env is None:
+            env = {k: v for k, v in os.environ.items() if not k.startswith(env_prefix)}
         self.env = dict(env)
         self.logs: list[dict[str, Any]] = []
         self.other_stderr: list[str] = []
@@ -157,10 +172,6 @@ class HilProcess:
     @property
     def address(self) -> tuple[str, int]:
         return ("127.0.0.1", self.port)
-
-    @property
-    def control_address(self) -> tuple[str, int]:
-        return ("127.0.0.1", int(self.ready["control_port"]))
 
     async def start(self, timeout: float = 60.0) -> dict[str, Any]:
         """Start and wait for the "ready" event; raises RuntimeError if the process exits."""
@@ -187,7 +198,7 @@ class HilProcess:
                 await self.kill()
             else:
                 await asyncio.gather(*self._readers)
-            raise RuntimeError(f"revnm-hil did not get ready: {self.stderr_text()}")
+            raise RuntimeError(f"{self.name} did not get ready: {self.stderr_text()}")
         exited.cancel()
         return self.ready
 
@@ -214,11 +225,6 @@ class HilProcess:
     def signal(self, signum: int) -> None:
         assert self.proc is not None
         self.proc.send_signal(signum)
-
-    async def control(self, request: Mapping[str, Any], timeout: float = 2.0) -> dict[str, Any]:
-        """One control-socket request (see `revnm_hil.control`)."""
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(None, query, self.control_address, request, timeout)
 
     def events(self, name: str) -> list[dict[str, Any]]:
         return [line for line in self.logs if line.get("event") == name]
@@ -248,3 +254,34 @@ class HilProcess:
     async def _read_stdout(self) -> None:
         assert self.proc is not None and self.proc.stdout is not None
         self.stdout = (await self.proc.stdout.read()).decode(errors="replace")
+
+
+class HilProcess(ServiceProcess):
+    """``revnm-hil`` in a subprocess (see module docstring), with its control socket."""
+
+    name = "revnm-hil"
+
+    def __init__(self, *args: str, env: Mapping[str, str] | None = None) -> None:
+        super().__init__(
+            [sys.executable, "-m", "revnm_hil.cli", *args], env_prefix=ENV_PREFIX, env=env
+        )
+
+    @property
+    def control_address(self) -> tuple[str, int]:
+        return ("127.0.0.1", int(self.ready["control_port"]))
+
+    async def control(self, request: Mapping[str, Any], timeout: float = 2.0) -> dict[str, Any]:
+        """One control-socket request (see `revnm_hil.control`)."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(None, query, self.control_address, request, timeout)
+
+
+class DaemonProcess(ServiceProcess):
+    """``revnm-daemon`` in a subprocess; its "ready" event gives the bound port."""
+
+    name = "revnm-daemon"
+
+    def __init__(self, *args: str, env: Mapping[str, str] | None = None) -> None:
+        super().__init__(
+            [sys.executable, "-m", "revnm_daemon.cli", *args], env_prefix="REVNM_DAEMON_", env=env
+        )

@@ -114,6 +114,7 @@ class Service:
         self._exit_code = 0
         self._exit_reason = ""
         self._tick_handle: asyncio.TimerHandle | asyncio.Handle | None = None
+        self._advance_pending = False  # real time: a tick served, its period not integrated yet
         self._wait_handle: asyncio.TimerHandle | None = None
         self._net_handle: asyncio.TimerHandle | None = None
         self._net_when = math.inf
@@ -177,6 +178,9 @@ class Service:
         self._stopped.set()
 
     def _shutdown(self) -> None:
+        if self._advance_pending:  # stopped between a tick and its advance: close the period
+            self._advance_pending = False
+            self.rig.advance()
         self.rig.shutdown()
         self._close_transports()
         self._close_files(self._exit_reason)
@@ -235,8 +239,19 @@ class Service:
             rig.skip(wall, wall, rig.t)
             if self._done():
                 return
-        self._send(rig.tick(wall, wall, rig.t))
-        rig.advance()
+        deadline = rig.t
+        self._send(rig.tick(wall, wall, deadline))
+        # the answer to this state takes effect apply_delay after the sample (CabRig.advance)
+        assert self._loop is not None
+        self._advance_pending = True
+        self._tick_handle = self._loop.call_at(
+            deadline + rig.apply_delay, self._guard, self._realtime_advance
+        )
+
+    def _realtime_advance(self) -> None:
+        """Integrate the period once its answer had time to arrive. Real-time path."""
+        self._advance_pending = False
+        self.rig.advance()
         if not self._done():
             self._schedule_tick()
 

@@ -39,6 +39,8 @@ def test_appending_keeps_one_header(tmp_path: Path) -> None:
         w.write([1, 2])
         w.close()
     assert path.read_text().splitlines() == ["a,b", "1,2", "1,2"]
+    with pytest.raises(ValueError, match="other columns"):
+        TelemetryWriter(path, ["a", "b", "c"])
 
 
 def test_kill_9_loses_at_most_the_last_row(tmp_path: Path) -> None:

@@ -99,7 +99,10 @@ class Controller(Protocol):
     update(reference, measurement, dt, hold_integrators=False): one tick; ``dt`` is the time
         since the previous update, s; ``hold_integrators`` asks to freeze any integrating
         term (the start logic sets it while the machine has not started to move). Real-time.
+    component_names: the names of ``ControlOutput.components`` (telemetry columns).
     """
+
+    component_names: tuple[str, ...]
 
     def reset(self) -> None: ...
 
@@ -180,6 +183,8 @@ class PDController:
 
     Components: ``proportional``, ``derivative``, ``feedforward`` (they add up to u).
     """
+
+    component_names: tuple[str, ...] = ("proportional", "derivative", "feedforward")
 
     def __init__(self, gains: PDGains, direction: FloatArray) -> None:
         self.gains = gains
@@ -287,6 +292,8 @@ class DeadZoneCompensatedPD(PDController):
     it already moves and full compensation makes it limit-cycle around small commands.
     Components: ``proportional``, ``derivative``, ``feedforward``, ``compensation`` (u - v).
     """
+
+    component_names = (*PDController.component_names, "compensation")
 
     def __init__(
         self,

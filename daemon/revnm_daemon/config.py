@@ -1,0 +1,329 @@
+"""revnm-daemon's configuration: defaults < config file < environment < command line.
+
+Every option has one name: the config-file key (``tick_budget``), the environment variable
+(``REVNM_DAEMON_TICK_BUDGET``) and the flag (``--tick-budget``); the machinery, the value
+checks and the error format (``<file>: <key>: <reason>``, ``environment: REVNM_DAEMON_X: ...``,
+``command line: --x: ...``) are :mod:`revnm.options`, shared with ``revnm-hil``.
+
+The config file also holds the ``control`` section (task, controller and gains, limits, start
+logic, checks), read from the file only by :meth:`revnm.control.ControlLoop.from_config`; two
+options override parts of it from the command line or the environment:
+
+- ``--task-preset simulation|experiment`` makes the task the paper's circle of that name
+  (``simulation``: x = 6.80 + cos(0.2 pi t), y = -2.12 + sin(0.2 pi t); ``experiment``:
+  x = 6.77 + cos(0.1 pi t), y = 1.39 + sin(0.1 pi t), m); ``laps``, ``ramp`` and ``phase`` of a
+  circle task in the file are kept, everything else of the file's task is replaced;
+- ``--controller pd|pd_compensated`` sets ``control.controller.kind``; switching to ``pd``
+  drops the compensation keys (``dead_zone``, ``hysteresis``, ``smoothing``, ``scale``), the
+  gains stay.
+
+An error in an overridden part names the override (``command line: --task-preset: ...``).
+
+:func:`build_config` merges and checks each value; :func:`resolve` then loads what the values
+refer to (machine, key, control section, telemetry path) into the service's
+:class:`~revnm_daemon.service.DaemonSettings`. Both raise :class:`revnm.config.ConfigError`;
+nothing is started before both have passed.
+"""
+
+from __future__ import annotations
+
+import copy
+import datetime
+import os
+import secrets
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any, Final
+
+from revnm.config import ConfigError, Section
+from revnm.control import ControlLoop
+from revnm.logs import LOG_LEVELS
+from revnm.machine import DEFAULT_MACHINE, MachineDescription
+from revnm.options import (
+    CLI_ORIGIN,
+    DEFAULTS_ORIGIN,
+    OFF,
+    Address,
+    Option,
+    OptionSet,
+    Origin,
+    address,
+    choice,
+    integer,
+    is_machine_path,
+    load_machine_option,
+    number,
+    optional_path,
+    parse_address,
+    read_key,
+    show_address,
+    string,
+)
+from revnm.protocol import EPOCH_MAX
+from revnm_daemon.service import DaemonSettings
+
+__all__ = [
+    "ENV_PREFIX",
+    "EXAMPLE_CONFIG",
+    "OPTIONS",
+    "OPTION_SET",
+    "DaemonConfig",
+    "build_config",
+    "resolve",
+    "telemetry_path",
+]
+
+ENV_PREFIX: Final = "REVNM_DAEMON_"
+#: The shipped example (the bench rig on this computer); also the systemd install's template.
+EXAMPLE_CONFIG: Final = Path(__file__).parent / "configs" / "daemon.yaml"
+AUTO: Final = "auto"
+TASK_PRESETS: Final = ("simulation", "experiment")
+CONTROLLERS: Final = ("pd", "pd_compensated")
+# Keys only the compensated controller reads (revnm.control.controllers.controller_from_config).
+_COMPENSATION_KEYS: Final = ("dead_zone", "hysteresis", "smoothing", "scale")
+# Keys of a circle task that --task-preset keeps: how long and how it starts, not its shape.
+_KEPT_CIRCLE_KEYS: Final = ("laps", "ramp", "phase")
+
+
+# --- value kinds of the daemon's own options -------------------------------------------------
+
+
+def _cab_address(value: Any, text: bool) -> Address:
+    host, port = parse_address(value)
+    if port == 0:
+        raise ValueError("the cab's port must be in 1 .. 65535 (0 is only for a local bind)")
+    return host, port
+
+
+def _telemetry(value: Any, text: bool) -> str | None:
+    """A CSV path, a folder (``DIR/``: a new file per run in it), ``auto``, or none."""
+    if value is None or value is False or (isinstance(value, str) and value.strip().lower() in OFF):
+        return None
+    if not isinstance(value, str):
+        raise ValueError(f"must be a CSV path, 'DIR/', 'auto' or none, got {value!r}")
+    return value.strip()
+
+
+def _epoch(value: Any, text: bool) -> int | str:
+    if isinstance(value, str) and value.strip().lower() == "random":
+        return "random"
+    return integer(value, text, ge=0, le=EPOCH_MAX)
+
+
+OPTION_SET: Final = OptionSet(ENV_PREFIX, (
+    Option("machine", string, DEFAULT_MACHINE,
+           "machine description: a shipped name or a YAML path (joint names, kinematics, "
+           "limits, sampling period; its plant section is not needed)", "NAME|PATH",
+           path=is_machine_path),
+    Option("listen", address, ("127.0.0.1", 47800),
+           "UDP address the controller binds (PROTOCOL.md port 47800; port 0: any free port, "
+           "logged in the 'listening' event); 0.0.0.0:47800 or [::]:47800 serves a cab on "
+           "another computer", "HOST:PORT", show=show_address),
+    Option("cab", _cab_address, ("127.0.0.1", 47801),
+           "UDP address of the cab computer (or revnm-hil), where commands go "
+           "(PROTOCOL.md port 47801)", "HOST:PORT", show=show_address),
+    Option("key_file", optional_path, None,
+           "file whose bytes, exactly, are the HMAC key shared with the cab (at least 16; "
+           "e.g. 'head -c 32 /dev/urandom > link.key'); none: unauthenticated", "PATH",
+           path=True),
+    Option("watchdog", partial(number, gt=0.0), 0.25,
+           "controller watchdog: s without a valid state before the trajectory clock stops "
+           "and hold is sent at the nominal rate (PROTOCOL.md: 250 ms); must exceed the "
+           "machine's sampling period", "S"),
+    Option("arming_count", partial(integer, ge=1, le=10_000), 20,
+           "consecutive good states (operator enable set, e-stop and sensor fault clear) "
+           "before the first drive command (PROTOCOL.md: 20)", "N"),
+    Option("tick_budget", partial(number, gt=0.0), 0.02,
+           "s of compute from state in to command out beyond which a tick is an overrun "
+           "(a supervisor fault); at most the sampling period", "S"),
+    Option("telemetry", _telemetry, None,
+           "telemetry CSV, one row per tick (appended to if it exists); 'DIR/' or 'auto' "
+           "(the working directory) writes a new DIR/telemetry-<UTC time>-<epoch>.csv per "
+           "run; none: off", "PATH|DIR/|auto|none", path=lambda value: value != AUTO),
+    Option("epoch", _epoch, "random",
+           "this run's epoch (PROTOCOL.md), 0 .. 2^63-1; 'random' draws one at start, as "
+           "the protocol wants: set it only for reproducible tests", "N|random"),
+    Option("log_level", choice(LOG_LEVELS), "info",
+           "structlog JSON log level (stderr; journald under systemd)", "LEVEL"),
+    Option("status_interval", partial(number, gt=0.0), 1.0,
+           "s between STATUS= updates to systemd (and 'stats' lines at debug level)", "S"),
+    Option("task_preset", choice(TASK_PRESETS), None,
+           "override the control section's task with the paper's circle of that name "
+           "(simulation or experiment; a file circle's laps, ramp and phase are kept)",
+           "NAME", in_file=False),
+    Option("controller", choice(CONTROLLERS), None,
+           "override control.controller.kind: pd (the manufacturer's baseline) or "
+           "pd_compensated (PD + dead-zone compensation); gains stay", "KIND", in_file=False),
+), program="revnm-daemon", file_sections=("control",))  # fmt: skip
+OPTIONS: Final[tuple[Option, ...]] = OPTION_SET.options
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """The merged, checked option values; `origins` says where each non-default came from.
+
+    ``control`` is the file's raw ``control`` section (None without a file or section).
+    """
+
+    machine: str
+    listen: Address
+    cab: Address
+    key_file: str | None
+    watchdog: float  #: s
+    arming_count: int  #: states
+    tick_budget: float  #: s
+    telemetry: str | None
+    epoch: int | str  #: an int, or "random"
+    log_level: str
+    status_interval: float  #: s
+    task_preset: str | None
+    controller: str | None
+    control: Any = None
+    config_file: str | None = None
+    origins: Mapping[str, Origin] = field(default_factory=dict)
+
+    def origin(self, name: str) -> Origin:
+        return self.origins.get(name, Origin(DEFAULTS_ORIGIN, name))
+
+    def values(self) -> dict[str, Any]:
+        return {option.name: getattr(self, option.name) for option in OPTIONS}
+
+    def public(self) -> dict[str, Any]:
+        """JSON-ready: every option, the effective control section and the origins (the key
+        file's path is shown, never the key)."""
+        out = OPTION_SET.public(self.values(), self.origins, self.config_file)
+        out["control"] = self.effective_control()
+        return out
+
+    def effective_control(self) -> Any:
+        """The control section with the --task-preset / --controller overrides applied."""
+        if not isinstance(self.control, Mapping):
+            return self.control  # None, or a wrong type reported by resolve()
+        section = copy.deepcopy(dict(self.control))
+        if self.task_preset is not None:
+            task = section.get("task")
+            kept = {}
+            if isinstance(task, Mapping) and task.get("kind") == "circle":
+                kept = {k: task[k] for k in _KEPT_CIRCLE_KEYS if k in task}
+            section["task"] = {"kind": "circle", "preset": self.task_preset, **kept}
+        if self.controller is not None:
+            controller = section.get("controller")
+            controller = dict(controller) if isinstance(controller, Mapping) else {}
+            controller["kind"] = self.controller
+            if self.controller == "pd":
+                for key in _COMPENSATION_KEYS:
+                    controller.pop(key, None)
+            section["controller"] = controller
+        return section
+
+
+def build_config(
+    cli: Mapping[str, Any], environ: Mapping[str, str], config_file: str | None
+) -> DaemonConfig:
+    """Merge defaults < `config_file` < `environ` (``REVNM_DAEMON_*``) < `cli` (option name ->
+    the flag's text, None when not given); check every value. Raises `ConfigError`."""
+    merged = OPTION_SET.merge(cli, environ, config_file)
+    return DaemonConfig(
+        **merged.values,
+        control=merged.sections.get("control"),
+        config_file=config_file,
+        origins=merged.origins,
+    )
+
+
+# --- what the options refer to ------------------------------------------------------------------
+
+
+def resolve(config: DaemonConfig, *, now: datetime.datetime | None = None) -> DaemonSettings:
+    """Load and check what `config` refers to: the machine, the key, the control section and
+    the telemetry path; draw the epoch. `now` (UTC) names an automatic telemetry file.
+
+    Raises `ConfigError` naming the option's origin, or the file and key inside the machine
+    description or the control section.
+    """
+    machine = load_machine_option(config.machine, config.origin("machine"))
+    period = machine.sampling_period
+    if not config.watchdog > period:
+        raise config.origin("watchdog").error(
+            f"{config.watchdog} s must exceed the sampling period, {period} s, of {machine.name}"
+        )
+    if config.tick_budget > period:
+        raise config.origin("tick_budget").error(
+            f"{config.tick_budget} s is more than the sampling period, {period} s, "
+            f"of {machine.name}: an overrun would go unnoticed"
+        )
+    key = read_key(config.key_file, config.origin("key_file"))
+    control = _control_loop(config, machine)
+    epoch = secrets.randbits(63) if config.epoch == "random" else int(config.epoch)
+    telemetry = None
+    if config.telemetry is not None:
+        telemetry = telemetry_path(config.telemetry, epoch, now)
+        _check_writable(telemetry, config.origin("telemetry"))
+    return DaemonSettings(
+        machine=machine,
+        control=control,
+        listen=config.listen,
+        cab=config.cab,
+        key=key,
+        watchdog=config.watchdog,
+        arming_count=config.arming_count,
+        tick_budget=config.tick_budget,
+        telemetry=telemetry,
+        epoch=epoch,
+        status_interval=config.status_interval,
+    )
+
+
+def _control_loop(config: DaemonConfig, machine: MachineDescription) -> ControlLoop:
+    if config.control is None:
+        if config.config_file is None:
+            raise ConfigError(
+                CLI_ORIGIN,
+                "--config",
+                "required: the control section (task, controller) is read from a config file "
+                f"only; the shipped example is {EXAMPLE_CONFIG}",
+            )
+        raise ConfigError(config.config_file, "control", "required key is missing")
+    source = config.config_file or "control"
+    if not isinstance(config.control, Mapping):
+        Section(config.control, source, "control")  # raises, naming file and key
+    section = Section(config.effective_control(), source, "control")
+    try:
+        return ControlLoop.from_config(section, machine, source=source)
+    except ConfigError as error:
+        # An error inside an overridden part is the override's, not the file's.
+        for name, part in (("task_preset", "control.task"), ("controller", "control.controller")):
+            if getattr(config, name) is not None and _within(error.key, part):
+                raise config.origin(name).error(f"{error.key}: {error.reason}") from None
+        raise
+
+
+def _within(key: str, part: str) -> bool:
+    return key == part or key.startswith((part + ".", part + "["))
+
+
+def telemetry_path(value: str, epoch: int, now: datetime.datetime | None = None) -> Path:
+    """The CSV file for the telemetry option's `value`: the path itself, or, for ``auto``
+    (the working directory) and ``DIR/``, ``telemetry-<UTC YYYYmmddTHHMMSSZ>-<epoch>.csv``."""
+    if value != AUTO and not value.endswith(("/", os.sep)):
+        return Path(value)
+    folder = Path.cwd() if value == AUTO else Path(value)
+    stamp = (now or datetime.datetime.now(datetime.UTC)).strftime("%Y%m%dT%H%M%SZ")
+    return folder / f"telemetry-{stamp}-{epoch}.csv"
+
+
+def _check_writable(path: Path, origin: Origin) -> None:
+    """Refuse a telemetry path that cannot be written, before anything starts."""
+    if path.is_dir():
+        raise origin.error(f"{path} is a directory (end it with '/' for a file per run in it)")
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            raise origin.error(f"{path} is not writable")
+        return
+    folder = path.parent
+    while not folder.exists():  # the writer creates the missing folders
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise origin.error(f"cannot create {path}: {folder} is not a writable directory")

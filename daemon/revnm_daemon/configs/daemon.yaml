@@ -1,0 +1,32 @@
+# revnm-daemon configuration (the shipped default: the bench rig on this computer).
+#
+# Precedence, highest first: command line (--listen 0.0.0.0:47800) > environment
+# (REVNM_DAEMON_LISTEN=0.0.0.0:47800) > this file > defaults. The `control` section is read
+# from the file only; --task-preset simulation|experiment and --controller pd|pd_compensated
+# override its task and controller kind. Paths are relative to this file's folder. Unknown
+# keys are errors. Check a config with: revnm-daemon --config FILE --print-config
+# SIGHUP resets the supervisor (clears a latched fault, restarts the task after re-arming).
+
+machine: excavator-39t        # shipped description name, or a path to a machine YAML
+listen: 127.0.0.1:47800       # the controller's UDP address (PROTOCOL.md default port 47800)
+cab: 127.0.0.1:47801          # the cab computer (or revnm-hil), where commands go
+key_file: null                # HMAC key file (its bytes are the key, >= 16); null: no auth
+watchdog: 0.25                # s without a valid state before holding (PROTOCOL.md)
+arming_count: 20              # consecutive good states before drive (PROTOCOL.md: 20)
+tick_budget: 0.02             # s of compute per tick; beyond it the tick is an overrun fault
+telemetry: null               # CSV path (one row per tick); DIR/ or auto (working folder):
+                              # a new telemetry-<UTC time>-<epoch>.csv per run; null: none
+epoch: random                 # random (PROTOCOL.md) or a fixed int for reproducible tests
+log_level: info               # debug | info | warning | error (structlog JSON on stderr)
+status_interval: 1.0          # s between systemd STATUS= updates
+
+control:                      # revnm.control.ControlLoop.from_config
+  task:
+    kind: circle
+    preset: simulation        # x = 6.80 + cos(0.2 pi t), y = -2.12 + sin(0.2 pi t), m
+    laps: 2
+  controller:
+    kind: pd_compensated      # pd (manufacturer baseline) | pd_compensated (Deng, Yao, Ma 2017)
+    kp: {boom: 20.0, arm: 15.0}   # u per rad
+    kd: {boom: 0.2, arm: 0.1}     # u per rad/s
+    scale: {boom: 1.0, arm: 0.5}  # share of the dead zone compensated (arm load overruns)

@@ -1,0 +1,301 @@
+"""The asyncio shell of the controller: moves datagrams and reads the clock, nothing else.
+
+Everything that decides lives in the sans-IO core: :class:`revnm.protocol.ControllerLink`
+(freshness, arming, controller watchdog, hold cadence) and :class:`revnm.control.ControlLoop`
+(supervisor, task, controller, limits). Per accepted state the service answers with exactly
+one command, as fast as it can; when states stop it sends the link's hold datagrams on its
+timer. Watchdogs run on this process's monotonic clock (``loop.time()``); the trajectory clock
+runs on the states' own ``t``, so a lockstep bench can run faster than real time.
+
+Real-time path: :meth:`DaemonService.datagram_received` and :meth:`DaemonService._on_timer`.
+They do not log at info level per tick, allocate large objects or touch the disk (telemetry
+rows go to a queue drained by a thread).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+import signal
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from revnm.control import ControlLoop, Ready, Reset, SupervisorError, TickOverrun
+from revnm.control.supervisor import State, Transition
+from revnm.machine import MachineDescription
+from revnm.protocol import ControllerLink, LocalProtocolError, Mode
+from revnm.protocol.events import Dropped, LinkLost, SendHold, StateAccepted, StreamStarted
+from revnm_daemon.sdnotify import Notifier
+from revnm_daemon.telemetry import TelemetryWriter
+
+Address = tuple[str, int]
+
+log = structlog.get_logger("revnm-daemon")
+
+
+@dataclass
+class DaemonSettings:
+    """Everything the service needs, resolved and validated (see :mod:`revnm_daemon.config`)."""
+
+    machine: MachineDescription
+    control: ControlLoop
+    listen: Address
+    cab: Address
+    key: bytes | None = None
+    watchdog: float = 0.25  #: s without a valid state before the link is lost
+    arming_count: int = 20  #: consecutive good states before drive
+    tick_budget: float = 0.02  #: s of compute per tick beyond which the tick is an overrun
+    telemetry: Path | None = None
+    epoch: int | None = None  #: this run's epoch; random when None
+    status_interval: float = 1.0  #: s between STATUS= updates and stats log lines
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class DaemonService(asyncio.DatagramProtocol):
+    """The controller service: one UDP socket, the link, the control loop, telemetry."""
+
+    def __init__(self, settings: DaemonSettings, notifier: Notifier | None = None) -> None:
+        self.settings = settings
+        self.joints = settings.machine.joint_names
+        epoch = settings.epoch if settings.epoch is not None else secrets.randbits(63)
+        self.link = ControllerLink(
+            self.joints,
+            epoch,
+            watchdog=settings.watchdog,
+            arming_count=settings.arming_count,
+            period=settings.machine.sampling_period,
+            key=settings.key,
+        )
+        self.control = settings.control
+        self.notifier = notifier or Notifier()
+        self.transport: asyncio.DatagramTransport | None = None
+        self.telemetry: TelemetryWriter | None = None
+        self.counters: Counter[str] = Counter()
+        self.last_tick_us = 0.0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at: float | None = None
+        self._stopped = asyncio.Event()
+        self._columns: tuple[str, ...] = ()
+        self._last_pet = 0.0
+        self._pet_every = (self.notifier.watchdog_interval or 0.0) / 4
+
+    # --- start and stop ---------------------------------------------------------------------
+
+    async def start(self) -> Address:
+        """Bind the socket, warm up, report READY; returns the bound address."""
+        self._loop = asyncio.get_running_loop()
+        family = 0  # let getaddrinfo pick IPv4 or IPv6 from the listen host
+        self.transport, _ = await self._loop.create_datagram_endpoint(
+            lambda: self, local_addr=self.settings.listen, family=family
+        )
+        bound = self.transport.get_extra_info("sockname")[:2]
+        self._columns = self._telemetry_columns()
+        if self.settings.telemetry is not None:
+            self.telemetry = TelemetryWriter(self.settings.telemetry, self._columns)
+        for tr in self.control.handle(Ready()):
+            self._log_transition(tr)
+        log.info(
+            "ready",
+            machine=self.settings.machine.name,
+            machine_digest=self.settings.machine.digest,
+            listen=f"{bound[0]}:{bound[1]}",
+            port=bound[1],
+            cab=f"{self.settings.cab[0]}:{self.settings.cab[1]}",
+            epoch=self.link.epoch,
+            authenticated=self.settings.key is not None,
+            telemetry=str(self.settings.telemetry) if self.settings.telemetry else None,
+        )
+        self.notifier.ready(self._status_line())
+        self._loop.call_later(self.settings.status_interval, self._report_status)
+        return bound
+
+    async def wait_stopped(self) -> None:
+        await self._stopped.wait()
+
+    def install_signal_handlers(self) -> None:
+        assert self._loop is not None
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            self._loop.add_signal_handler(sig, self.stop, sig.name)
+
+    def stop(self, reason: str = "stop") -> None:
+        """Send hold, flush telemetry, close: the machine ends in neutral (PROTOCOL.md)."""
+        if self._stopped.is_set():
+            return
+        self.notifier.stopping(f"stopping: {reason}")
+        if self.transport is not None and self._loop is not None:
+            self._send(self.link.hold_datagram(self._loop.time()))
+        if self._timer is not None:
+            self._timer.cancel()
+        if self.telemetry is not None:
+            self.telemetry.close()
+        log.info("stopped", reason=reason, **self._stats())
+        if self.transport is not None:
+            self.transport.close()
+        self._stopped.set()
+
+    # --- datagrams (real-time path) ---------------------------------------------------------
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        t_in = time.perf_counter()
+        now = self._loop.time()
+        for event in self.link.receive_datagram(data, now):
+            if isinstance(event, StateAccepted):
+                self._tick(event, now, t_in)
+            elif isinstance(event, Dropped):
+                self.counters[f"dropped.{event.reason}"] += 1
+            else:
+                if isinstance(event, StreamStarted):
+                    log.info("stream started", epoch=event.epoch, previous=event.previous_epoch)
+                self._feed(event)
+        self._schedule_timer()
+
+    def error_received(self, exc: Exception) -> None:
+        # ICMP port unreachable while the cab is down: expected, counted, never fatal
+        self.counters[f"socket_error.{type(exc).__name__}"] += 1
+
+    def _tick(self, accepted: StateAccepted, now: float, t_in: float) -> None:
+        try:
+            tick = self.control.on_state(accepted)
+            mode, u = tick.mode, tick.u
+        except SupervisorError as exc:  # a bug in the table or the shell: hold, loudly
+            log.error("supervisor error, holding", error=str(exc))
+            self.counters["supervisor_error"] += 1
+            tick, mode, u = None, Mode.HOLD, None
+        try:
+            datagram = self.link.command_for(accepted.state, mode, u, now)
+        except LocalProtocolError as exc:  # e.g. a non-finite command: neutral is always safe
+            log.error("command refused, holding", error=str(exc))
+            self.counters["command_refused"] += 1
+            datagram = self.link.command_for(accepted.state, Mode.HOLD, None, now)
+        self._send(datagram)
+        elapsed = time.perf_counter() - t_in
+        self.last_tick_us = elapsed * 1e6
+        self.counters[f"sent.{mode}"] += 1
+        if tick is not None:
+            for tr in tick.transitions:
+                if tr.changed:
+                    self._log_transition(tr)
+            if elapsed > self.settings.tick_budget:
+                self.counters["tick_overrun"] += 1
+                self._feed(TickOverrun(elapsed, self.settings.tick_budget))
+            self._pet_watchdog(now)
+            if self.telemetry is not None:
+                self._write_telemetry(tick, accepted, now)
+
+    def _schedule_timer(self) -> None:
+        deadline = self.link.get_timer()
+        if deadline == self._timer_at:
+            return
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer_at = deadline
+        self._timer = None if deadline is None else self._loop.call_at(deadline, self._on_timer)
+
+    def _on_timer(self) -> None:
+        self._timer = None
+        self._timer_at = None
+        now = self._loop.time()
+        for event in self.link.handle_timer(now):
+            if isinstance(event, SendHold):
+                self._send(event.datagram)
+                self.counters["sent.hold_watchdog"] += 1
+                self._pet_watchdog(now)  # holding on time is the healthy thing to do
+            else:
+                if isinstance(event, LinkLost):
+                    log.warning("link lost: holding", silent_since=event.silent_since)
+                self._feed(event)
+        self._schedule_timer()
+
+    def _send(self, datagram: bytes) -> None:
+        try:
+            self.transport.sendto(datagram, self.settings.cab)
+        except OSError as exc:
+            self.counters[f"send_error.{type(exc).__name__}"] += 1
+
+    def _feed(self, event: object) -> None:
+        try:
+            transitions = self.control.handle(event)
+        except SupervisorError as exc:
+            log.error("supervisor error", error=str(exc), event=type(event).__name__)
+            self.counters["supervisor_error"] += 1
+            return
+        for tr in transitions:
+            if tr.changed:
+                self._log_transition(tr)
+
+    def _pet_watchdog(self, now: float) -> None:
+        if self._pet_every and now - self._last_pet >= self._pet_every:
+            self._last_pet = now
+            self.notifier.watchdog()
+
+    # --- operator -----------------------------------------------------------------------------
+
+    def reset(self, reason: str = "operator") -> None:
+        """Clear a latched fault or restart a finished task (SIGHUP)."""
+        self._feed(Reset(reason))
+
+    # --- reporting ----------------------------------------------------------------------------
+
+    @staticmethod
+    def _log_transition(tr: Transition) -> None:
+        level = "warning" if tr.state in (State.FAULT, State.ESTOP, State.CAB_FAULT) else "info"
+        getattr(log, level)(
+            "supervisor",
+            previous=str(tr.previous),
+            state=str(tr.state),
+            input=str(tr.input),
+            reason=tr.reason,
+            detail=tr.detail,
+        )
+
+    def _status_line(self) -> str:
+        sup = self.control.supervisor
+        return (
+            f"{sup.state}; link {self.link.mode}; armed {self.link.armed}; "
+            f"tick {self.last_tick_us:.0f} us; drops {sum(self.link.dropped.values())}"
+        )
+
+    def _stats(self) -> dict[str, object]:
+        return {
+            "supervisor": str(self.control.supervisor.state),
+            "counters": dict(self.counters),
+            "link_dropped": {str(k): v for k, v in self.link.dropped.items()},
+            "telemetry_dropped": self.telemetry.dropped if self.telemetry else 0,
+        }
+
+    def _report_status(self) -> None:
+        if self._stopped.is_set():
+            return
+        self.notifier.status(self._status_line())
+        log.debug("stats", **self._stats())
+        self._loop.call_later(self.settings.status_interval, self._report_status)
+
+    # --- telemetry ----------------------------------------------------------------------------
+
+    def _telemetry_columns(self) -> tuple[str, ...]:
+        """Fixed CSV columns: every key a tick record can carry, plus link and timing."""
+        base = ["t_recv", "epoch", "seq", "armed", "tick_us"]
+        rec = ["t", "state", "mode", "tau", "clock_rate", "start_phase", "start_time"]
+        rec += ["limits", "issues", "transitions"]
+        per_joint = ["q", "qd", "u_applied", "q_ref", "qd_ref", "u_requested", "u"]
+        per_joint += list(self.control.controller.component_names)
+        joints = [f"{name}.{j}" for name in per_joint for j in self.joints]
+        return (*base, *rec, *joints, "p_ref.x", "p_ref.y")
+
+    def _write_telemetry(self, tick, accepted: StateAccepted, now: float) -> None:
+        rec = tick.record(self.joints)
+        rec["t_recv"] = now
+        rec["epoch"] = accepted.state.epoch
+        rec["seq"] = accepted.state.seq
+        rec["armed"] = int(accepted.armed)
+        rec["tick_us"] = round(self.last_tick_us, 1)
+        unknown = rec.keys() - set(self._columns)
+        if unknown:  # a component the column list did not foresee: count, never drop silently
+            self.counters["telemetry_unknown_columns"] += 1
+        self.telemetry.write([rec.get(c) for c in self._columns])
