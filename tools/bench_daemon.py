@@ -7,7 +7,7 @@ loopback UDP and measures, on its own clock, the time until the answering comman
 is back: the reaction latency as the peer sees it (goal: p99 <= 0.5 ms, max <= 2 ms over
 10^4 ticks). The next state goes out as soon as the answer is in (lockstep), with the state's
 ``t`` on simulated time, so the daemon runs its full control path (the shipped configuration:
-the simulation circle with PD and dead-zone compensation) as it would at 20 Hz. Resident
+the simulation circle, repeated, with PD and dead-zone compensation) as it would at 20 Hz. Resident
 memory of the daemon (VmRSS) is read from /proc before and after the measured ticks.
 
 Usage: .venv/bin/python tools/bench_daemon.py [--ticks 10000] [--warmup 500]
@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from revnm.machine import load_machine
 from revnm.protocol import CabLink, StatusBits
@@ -52,7 +53,13 @@ async def _run(ticks: int, warmup: int, telemetry: Path | None) -> dict[str, obj
     sock.bind(("127.0.0.1", 0))
     sock.setblocking(False)
     cab_port = sock.getsockname()[1]
-    args = ["--config", str(SHIPPED), "--listen", "127.0.0.1:0", "--cab", f"127.0.0.1:{cab_port}"]
+    # the shipped configuration, its circle repeated so that every tick runs the controller
+    config = yaml.safe_load(SHIPPED.read_text())
+    config["control"]["task"]["laps"] = 1000
+    config_path = (telemetry.parent if telemetry else Path(tempfile.gettempdir())) / "bench.yaml"
+    config_path.write_text(yaml.safe_dump(config, sort_keys=False))
+    args = ["--config", str(config_path), "--listen", "127.0.0.1:0"]
+    args += ["--cab", f"127.0.0.1:{cab_port}"]
     if telemetry is not None:
         args += ["--telemetry", str(telemetry)]
     daemon = DaemonProcess(*args, "--log-level", "info")  # the "ready" line is info
@@ -100,6 +107,9 @@ async def _run(ticks: int, warmup: int, telemetry: Path | None) -> dict[str, obj
             "p99": round(float(np.percentile(us, 99)), 1),
             "max": round(float(us.max()), 1),
             "mean": round(float(us.mean()), 1),
+            "over_1ms": int((us > 1000).sum()),
+            "over_2ms": int((us > 2000).sum()),
+            "slowest_ticks": [int(i) for i in np.argsort(us)[-5:][::-1]],
         },
         "goal": "p99 <= 500 us, max <= 2000 us",
         "goal_met": bool(np.percentile(us, 99) <= 500 and us.max() <= 2000),

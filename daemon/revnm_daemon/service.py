@@ -15,6 +15,7 @@ rows go to a queue drained by a thread).
 from __future__ import annotations
 
 import asyncio
+import gc
 import secrets
 import signal
 import time
@@ -111,6 +112,10 @@ class DaemonService(asyncio.DatagramProtocol):
             authenticated=self.settings.key is not None,
             telemetry=str(self.settings.telemetry) if self.settings.telemetry else None,
         )
+        # Everything built so far lives for the whole run: keep the cyclic collector off it,
+        # so its collections stay short on the real-time path.
+        gc.collect()
+        gc.freeze()
         self.notifier.ready(self._status_line())
         self._loop.call_later(self.settings.status_interval, self._report_status)
         return bound

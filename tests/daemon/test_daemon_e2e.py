@@ -10,109 +10,26 @@ from __future__ import annotations
 
 import asyncio
 import signal
-import socket
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 import yaml
 
-from revnm.control.trajectory import SIMULATION_CIRCLE
-from revnm.kinematics import Kinematics
-from revnm.machine import load_machine
-from revnm_hil.harness import DaemonProcess, HilProcess
+from revnm_tools.closed_loop import SHIPPED
+from revnm_tools.closed_loop import ClosedLoopSession as _Session
+from revnm_tools.closed_loop import read_telemetry as _telemetry
+from revnm_tools.closed_loop import tip_errors as _tip_errors
 
-SHIPPED = Path(__file__).parents[2] / "daemon/revnm_daemon/configs/daemon.yaml"
-KIN = Kinematics.from_machine(load_machine())
 PERIOD = 0.05
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _daemon_config(tmp_path: Path, **control: Any) -> Path:
-    data = yaml.safe_load(SHIPPED.read_text())
-    for key, value in control.items():
-        data["control"][key] = value
-    path = tmp_path / "daemon.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path
-
-
-class Session:
-    """A HIL and a daemon wired to each other; see the module docstring."""
-
-    def __init__(self, tmp_path: Path, *, hil_args: tuple[str, ...] = (), **control: Any) -> None:
-        self.tmp = tmp_path
-        self.controller_port = _free_udp_port()
-        self.record = tmp_path / "run.npy"
-        self.config = _daemon_config(tmp_path, **control)
-        self.hil = HilProcess(
-            "--bind", "127.0.0.1:0", "--controller", f"127.0.0.1:{self.controller_port}",
-            "--control", "127.0.0.1:0", "--pacing", "lockstep", "--lockstep-wait", "0.05",
-            "--operator-enable", "--record", str(self.record), "--record-chunk", "20",
-            "--stats-interval", "0", "--initial-q", "boom=0.1,arm=-1.7", *hil_args,
-        )  # fmt: skip
-        self.daemons: list[DaemonProcess] = []
-
-    def telemetry(self, index: int = 0) -> Path:
-        return self.tmp / f"telemetry-{index}.csv"
-
-    async def start_daemon(self) -> DaemonProcess:
-        daemon = DaemonProcess(
-            "--config", str(self.config), "--listen", f"127.0.0.1:{self.controller_port}",
-            "--cab", f"127.0.0.1:{self.hil.port}", "--telemetry",
-            str(self.telemetry(len(self.daemons))), "--log-level", "info",
-        )  # fmt: skip
-        await daemon.start()
-        self.daemons.append(daemon)
-        return daemon
-
-    async def __aenter__(self) -> Session:
-        await self.hil.start()
-        await self.start_daemon()
-        return self
+class Session(_Session):
+    """The closed loop, every process required to end cleanly."""
 
     async def __aexit__(self, *exc: object) -> None:
-        for daemon in self.daemons:
-            if daemon.proc is not None and daemon.proc.returncode is None:
-                assert await daemon.stop(signal.SIGTERM) == 0, daemon.stderr_text()
-        assert await self.hil.stop(signal.SIGTERM) == 0, self.hil.stderr_text()
-
-    async def wait_for_state(
-        self, daemon: DaemonProcess, state: str, timeout: float = 60.0
-    ) -> None:
-        async with asyncio.timeout(timeout):
-            while not any(e.get("state") == state for e in daemon.events("supervisor")):
-                if daemon.proc.returncode is not None:
-                    raise AssertionError(daemon.stderr_text())
-                await asyncio.sleep(0.02)
-
-    def rows(self) -> np.ndarray:
-        return np.load(self.record)
-
-
-def _telemetry(path: Path) -> np.ndarray:
-    return np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
-
-
-def _tip_errors(tel: np.ndarray) -> tuple[float, float]:
-    """(trajectory, path) RMSE of eq 33 in m, over the rows where the circle was followed:
-    measured arm tip against the reference point, and against the nearest circle point."""
-    following = (tel["state"] == "running") & np.isfinite(tel["p_refx"])
-    q = np.stack([tel["qboom"][following], tel["qarm"][following]], -1)
-    p = KIN.tip_position(q)
-    ref = np.stack([tel["p_refx"][following], tel["p_refy"][following]], -1)
-    center = np.array(SIMULATION_CIRCLE["center"])
-    on_circle = np.abs(np.linalg.norm(ref - center, axis=1) - SIMULATION_CIRCLE["radius"]) < 1e-6
-    traj = np.linalg.norm(p - ref, axis=1)[on_circle]
-    path = np.abs(np.linalg.norm(p - center, axis=1) - SIMULATION_CIRCLE["radius"])[on_circle]
-    assert on_circle.sum() > 150  # at least 7.5 s on the circle
-    return float(np.sqrt(np.mean(traj**2))), float(np.sqrt(np.mean(path**2)))
+        await super().__aexit__(*exc)
+        assert self.exit_codes and all(code == 0 for code in self.exit_codes), self.exit_codes
 
 
 @pytest.mark.parametrize("kind", ["pd", "pd_compensated"])
@@ -123,6 +40,7 @@ async def test_pd_baselines_track_the_simulation_circle(tmp_path: Path, kind: st
         controller.pop("scale", None)
     async with Session(tmp_path, controller=controller) as session:
         await session.wait_for_state(session.daemons[0], "done", timeout=120)
+        await asyncio.sleep(0.3)  # a few hundred lockstep periods of holding
     traj, path = _tip_errors(_telemetry(session.telemetry()))
     print(f"{kind}: trajectory RMSE {traj * 100:.1f} cm, path RMSE {path * 100:.1f} cm")
     # m (trajectory, path); measured here: pd 15.1 / 5.0 cm, pd_compensated 10.4 / 2.7 cm
@@ -177,25 +95,40 @@ async def test_link_loss_and_sensor_fault_end_in_neutral_and_rearm(tmp_path: Pat
     assert "cab_fault" in set(tel["state"])
 
 
-async def test_estop_and_operator_release_hold_at_once(tmp_path: Path) -> None:
-    async with Session(tmp_path) as session:
+async def test_operator_release_and_estop_hold_at_once(tmp_path: Path) -> None:
+    """Release the operator enable while driving, enable again (the daemon re-arms after 20
+    good states), then the e-stop: each time the valves go neutral in the same period and the
+    daemon answers hold."""
+    task = {"kind": "circle", "preset": "simulation", "laps": 20}  # still running at the e-stop
+    async with Session(tmp_path, task=task) as session:
         daemon = session.daemons[0]
         await session.wait_for_state(daemon, "running")
+        await asyncio.sleep(0.3)
+        await session.hil.control({"cmd": "set", "operator_enable": False})
+        await session.wait_for_state(daemon, "armed_holding")
+        await asyncio.sleep(0.2)
+        await session.hil.control({"cmd": "set", "operator_enable": True})
+        async with asyncio.timeout(30):
+            while sum(e.get("state") == "running" for e in daemon.events("supervisor")) < 2:
+                await asyncio.sleep(0.02)
         await asyncio.sleep(0.3)
         await session.hil.control({"cmd": "set", "estop": True})
         await session.wait_for_state(daemon, "estop")
         await asyncio.sleep(0.3)
-        await session.hil.control({"cmd": "set", "estop": False, "operator_enable": False})
-        await asyncio.sleep(0.3)
     rows = session.rows()
-    for flag in ("estop",):
-        k = int(np.argmax(rows[flag] == 1))
-        assert k > 0
-        # the cab interlock neutralises at once; the daemon's commands are hold from then on
-        assert np.all(rows["u_boom"][k:] == 0.0) and np.all(rows["u_arm"][k:] == 0.0)
+    neutral = (rows["u_boom"] == 0.0) & (rows["u_arm"] == 0.0)
+    released = np.flatnonzero(rows["operator_enable"] == 0)
+    released = released[released > 0]
+    k_release = int(released[0])
+    assert not neutral[k_release - 1] and np.all(neutral[k_release : int(released[-1]) + 1])
+    k_enable = int(released[-1]) + 1
+    k_drive = k_enable + int(np.argmax(~neutral[k_enable:]))
+    assert k_drive - k_enable >= 20  # re-armed only after 20 good states
+    k_estop = int(np.argmax(rows["estop"] == 1))
+    assert k_estop > k_drive and not neutral[k_estop - 1] and np.all(neutral[k_estop:])
     tel = _telemetry(session.telemetry())
-    after = np.argmax(tel["state"] == "estop")
-    assert np.all(tel["mode"][after:] == "hold")
+    after = int(np.argmax(tel["state"] == "estop"))
+    assert after > 0 and np.all(tel["mode"][after:] == "hold")
 
 
 async def test_kill_9_ends_in_neutral_and_the_restart_rearms_after_20_states(

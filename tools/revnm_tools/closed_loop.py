@@ -1,0 +1,198 @@
+"""The closed loop on the bench: real revnm-hil and revnm-daemon processes over loopback.
+
+`ClosedLoopSession` starts the bench rig (lockstep pacing: as fast as both processes allow,
+with the cab watchdog and every fault window on simulated time) and the controller daemon
+with a configuration derived from the shipped one, wired to each other on free loopback
+ports. The HIL's record (true plant state, valve command of every period) and the daemon's
+telemetry CSV tell what happened. Used by the demo (`revnm-demo`), the end-to-end tests and
+the evaluation tools.
+
+Usage: revnm-demo [--out out/demo]   (runs both PD baselines on the simulation circle)
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import socket
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from revnm.control.trajectory import SIMULATION_CIRCLE
+from revnm.kinematics import Kinematics
+from revnm.machine import load_machine
+from revnm_hil.harness import DaemonProcess, HilProcess
+
+SHIPPED = Path(__file__).parents[2] / "daemon/revnm_daemon/configs/daemon.yaml"
+"""The shipped daemon configuration (a source checkout)."""
+KIN = Kinematics.from_machine(load_machine())
+PERIOD = 0.05
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _daemon_config(tmp_path: Path, **control: Any) -> Path:
+    data = yaml.safe_load(SHIPPED.read_text())
+    for key, value in control.items():
+        data["control"][key] = value
+    path = tmp_path / "daemon.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+class ClosedLoopSession:
+    """A HIL and a daemon wired to each other; see the module docstring."""
+
+    def __init__(self, tmp_path: Path, *, hil_args: tuple[str, ...] = (), **control: Any) -> None:
+        self.tmp = tmp_path
+        self.controller_port = _free_udp_port()
+        self.record = tmp_path / "run.npy"
+        self.config = _daemon_config(tmp_path, **control)
+        self.hil = HilProcess(
+            "--bind", "127.0.0.1:0", "--controller", f"127.0.0.1:{self.controller_port}",
+            "--control", "127.0.0.1:0", "--pacing", "lockstep", "--lockstep-wait", "0.05",
+            "--operator-enable", "--record", str(self.record), "--record-chunk", "20",
+            "--stats-interval", "0", "--initial-q", "boom=0.1,arm=-1.7", *hil_args,
+        )  # fmt: skip
+        self.daemons: list[DaemonProcess] = []
+        self.exit_codes: list[int] = []  #: of every process stopped on exit (0: clean)
+
+    def telemetry(self, index: int = 0) -> Path:
+        return self.tmp / f"telemetry-{index}.csv"
+
+    async def start_daemon(self) -> DaemonProcess:
+        daemon = DaemonProcess(
+            "--config", str(self.config), "--listen", f"127.0.0.1:{self.controller_port}",
+            "--cab", f"127.0.0.1:{self.hil.port}", "--telemetry",
+            str(self.telemetry(len(self.daemons))), "--log-level", "info",
+        )  # fmt: skip
+        await daemon.start()
+        self.daemons.append(daemon)
+        return daemon
+
+    async def __aenter__(self) -> ClosedLoopSession:
+        await self.hil.start()
+        await self.start_daemon()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for daemon in self.daemons:
+            if daemon.proc is not None and daemon.proc.returncode is None:
+                self.exit_codes.append(await daemon.stop(signal.SIGTERM))
+        self.exit_codes.append(await self.hil.stop(signal.SIGTERM))
+
+    async def wait_for_state(
+        self, daemon: DaemonProcess, state: str, timeout: float = 60.0
+    ) -> None:
+        async with asyncio.timeout(timeout):
+            while not any(e.get("state") == state for e in daemon.events("supervisor")):
+                if daemon.proc.returncode is not None:
+                    raise RuntimeError(daemon.stderr_text())
+                await asyncio.sleep(0.02)
+
+    def rows(self) -> np.ndarray:
+        return np.load(self.record)
+
+
+def read_telemetry(path: Path) -> np.ndarray:
+    return np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding="utf-8")
+
+
+def tip_errors(tel: np.ndarray) -> tuple[float, float]:
+    """(trajectory, path) RMSE of eq 33 in m, over the rows where the circle was followed:
+    measured arm tip against the reference point, and against the nearest circle point."""
+    following = (tel["state"] == "running") & np.isfinite(tel["p_refx"])
+    q = np.stack([tel["qboom"][following], tel["qarm"][following]], -1)
+    p = KIN.tip_position(q)
+    ref = np.stack([tel["p_refx"][following], tel["p_refy"][following]], -1)
+    center = np.array(SIMULATION_CIRCLE["center"])
+    on_circle = np.abs(np.linalg.norm(ref - center, axis=1) - SIMULATION_CIRCLE["radius"]) < 1e-6
+    traj = np.linalg.norm(p - ref, axis=1)[on_circle]
+    path = np.abs(np.linalg.norm(p - center, axis=1) - SIMULATION_CIRCLE["radius"])[on_circle]
+    if on_circle.sum() < 150:
+        raise ValueError("less than 7.5 s on the circle: nothing to evaluate")
+    return float(np.sqrt(np.mean(traj**2))), float(np.sqrt(np.mean(path**2)))
+
+
+def _plot(results: dict[str, dict[str, Any]], out: Path) -> None:
+    import matplotlib  # noqa: PLC0415 (only the demo draws)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    kin = Kinematics.from_machine(load_machine())
+    fig, ax = plt.subplots(figsize=(6.5, 6.5))
+    center, radius = np.array(SIMULATION_CIRCLE["center"]), SIMULATION_CIRCLE["radius"]
+    angle = np.linspace(0, 2 * np.pi, 400)
+    ax.plot(center[0] + radius * np.cos(angle), center[1] + radius * np.sin(angle), "k--",
+            lw=1, label="reference")  # fmt: skip
+    for name, result in results.items():
+        tel = result["telemetry"]
+        following = (tel["state"] == "running") & np.isfinite(tel["p_refx"])
+        p = kin.tip_position(np.stack([tel["qboom"][following], tel["qarm"][following]], -1))
+        ax.plot(p[:, 0], p[:, 1], lw=1.2, label=f"{name}: path RMSE {result['path'] * 100:.1f} cm")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x, m (from the boom foot)")
+    ax.set_ylabel("y, m")
+    ax.set_title("Simulation circle, bench rig in lockstep")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "circle.png", dpi=110)
+    plt.close(fig)
+
+
+async def _demo(out: Path) -> dict[str, dict[str, Any]]:
+    controller = yaml.safe_load(SHIPPED.read_text())["control"]["controller"]
+    results: dict[str, dict[str, Any]] = {}
+    for kind in ("pd", "pd_compensated"):
+        config = dict(controller, kind=kind)
+        if kind == "pd":
+            config.pop("scale", None)
+        run = out / kind
+        run.mkdir(parents=True, exist_ok=True)
+        async with ClosedLoopSession(run, controller=config) as session:
+            await session.wait_for_state(session.daemons[0], "done", timeout=300)
+        tel = read_telemetry(session.telemetry())
+        traj, path = tip_errors(tel)
+        results[kind] = {"trajectory": traj, "path": path, "telemetry": tel,
+                         "record": str(session.record)}  # fmt: skip
+    return results
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="folder for records, telemetry, plot"
+    )
+    args = parser.parse_args(argv)
+    out = args.out or Path(tempfile.mkdtemp(prefix="revnm-demo-"))
+    out.mkdir(parents=True, exist_ok=True)
+    results = asyncio.run(_demo(out))
+    _plot(results, out)
+    print("Simulation circle (eq 33, counted on the circle): RMSE, cm")
+    print(f"| {'controller':38s} | {'path':>6s} | {'trajectory':>10s} |")
+    print(f"| {'-' * 38} | {'-' * 6} | {'-' * 10} |")
+    names = {"pd": "manufacturer PD", "pd_compensated": "PD with dead-zone compensation"}
+    for kind, r in results.items():
+        print(f"| {names[kind]:38s} | {r['path'] * 100:6.1f} | {r['trajectory'] * 100:10.1f} |")
+    summary = {k: {"path_m": r["path"], "trajectory_m": r["trajectory"], "record": r["record"]}
+               for k, r in results.items()}  # fmt: skip
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"records, telemetry and circle.png in {out}")
+
+
+if __name__ == "__main__":
+    main()
