@@ -285,7 +285,9 @@ class DaemonService(asyncio.DatagramProtocol):
 
     def _telemetry_columns(self) -> tuple[str, ...]:
         """Fixed CSV columns: every key a tick record can carry, plus link and timing."""
-        base = ["t_recv", "epoch", "seq", "armed", "tick_us"]
+        # the state as received: everything that crosses the wire, for training (issue 5)
+        base = ["t_recv", "epoch", "seq", "status", "armed", "tick_us", "pump_p", "pump_disp"]
+        base += [f"{side}.{j}" for j in self.joints for side in ("p_cap", "p_rod")]
         rec = ["t", "state", "mode", "tau", "clock_rate", "start_phase", "start_time"]
         rec += ["limits", "issues", "transitions"]
         per_joint = ["q", "qd", "u_applied", "q_ref", "qd_ref", "u_requested", "u"]
@@ -297,8 +299,15 @@ class DaemonService(asyncio.DatagramProtocol):
         rec = tick.record(self.joints)
         rec["t_recv"] = now
         rec["epoch"] = accepted.state.epoch
-        rec["seq"] = accepted.state.seq
+        state = accepted.state
+        rec["seq"] = state.seq
+        rec["status"] = int(state.status)
         rec["armed"] = int(accepted.armed)
+        if state.pump is not None:
+            rec["pump_p"], rec["pump_disp"] = state.pump.p, state.pump.disp
+        if state.p is not None:
+            for j, pressures in state.p.items():
+                rec[f"p_cap.{j}"], rec[f"p_rod.{j}"] = pressures.cap, pressures.rod
         rec["tick_us"] = round(self.last_tick_us, 1)
         unknown = rec.keys() - set(self._columns)
         if unknown:  # a component the column list did not foresee: count, never drop silently

@@ -41,7 +41,12 @@ async def test_pd_baselines_track_the_simulation_circle(tmp_path: Path, kind: st
     async with Session(tmp_path, controller=controller) as session:
         await session.wait_for_state(session.daemons[0], "done", timeout=120)
         await asyncio.sleep(0.3)  # a few hundred lockstep periods of holding
-    traj, path = _tip_errors(_telemetry(session.telemetry()))
+    tel = _telemetry(session.telemetry())
+    traj, path = _tip_errors(tel)
+    # the telemetry carries all that crossed the wire (the training pipeline reads it)
+    for column in ("p_capboom", "p_rodboom", "p_caparm", "p_rodarm", "pump_p", "pump_disp"):
+        assert np.all(np.isfinite(tel[column])), column
+    assert np.all(tel["p_capboom"] > 1e5) and set(tel["status"]) >= {1}
     print(f"{kind}: trajectory RMSE {traj * 100:.1f} cm, path RMSE {path * 100:.1f} cm")
     # m (trajectory, path); measured here: pd 15.1 / 5.0 cm, pd_compensated 10.4 / 2.7 cm
     limits = {"pd": (0.2, 0.08), "pd_compensated": (0.15, 0.05)}[kind]
