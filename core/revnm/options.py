@@ -455,6 +455,18 @@ class OptionSet:
                     option.flag, dest=option.name, metavar=option.metavar, help=help_text
                 )
 
+    def parser(self, description: str, epilog: str) -> argparse.ArgumentParser:
+        """The program's command line: ``--config``, ``--print-config`` and every option."""
+        parser = argparse.ArgumentParser(
+            prog=self.program,
+            description=description,
+            epilog=epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+        self.add_config_arguments(parser)
+        self.add_arguments(parser)
+        return parser
+
     def add_config_arguments(self, parser: argparse.ArgumentParser) -> None:
         """``--config PATH`` and ``--print-config``, worded the same for every program."""
         parser.add_argument(

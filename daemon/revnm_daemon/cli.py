@@ -68,18 +68,13 @@ exit codes: 0 clean stop, 1 run-time failure, 2 bad command line or configuratio
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="revnm-daemon",
+    return OPTION_SET.parser(
         description=(
             "RevNM controller service: answers the cab computer's states with valve commands\n"
             "(PD baselines, limits, supervisor) over the RevNM wire protocol (PROTOCOL.md)."
         ),
         epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    OPTION_SET.add_config_arguments(parser)
-    OPTION_SET.add_arguments(parser)
-    return parser
 
 
 def _print_error(error: ConfigError) -> None:
