@@ -8,5 +8,8 @@ if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
+# PyTorch first and pinned: 2.13.0 is the CPU build on this workplace's local disk; any other
+# torch requirement would pull a multi-GB CUDA build. Only the training tools use it.
+.venv/bin/python -m pip install --quiet "torch==2.13.0"
 # The extras listed here are the workstation set; an edge controller installs `.[daemon]` only.
-.venv/bin/python -m pip install --quiet -e ".[daemon,hil,tools,dev]"
+.venv/bin/python -m pip install --quiet -e ".[daemon,hil,tools,train,dev]"
