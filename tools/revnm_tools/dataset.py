@@ -1,0 +1,701 @@
+"""From recordings to a RevNM training set, using only what crosses the wire (issue 5, "Data").
+
+Nothing here knows the plant: no true states, no parameters. The inputs are the sensor readings
+and the applied valve command of each sample, as the cab sends them (PROTOCOL.md state fields)
+and as the daemon's telemetry CSV records them. So the same code converts the batch
+emulator's excitation runs, the daemon's closed-loop telemetry on the bench, and a real
+machine's telemetry.
+
+Pipeline
+--------
+1. :class:`Recording`: one continuous run (``t``, ``q``, ``u_applied``, optional pressures,
+   supply pressure, pump displacement), from :meth:`Recording.from_excitation` or
+   :meth:`Recording.from_telemetry`.
+2. :func:`preprocess`: zero-phase low-pass of the sensor noise (Butterworth, ``filtfilt``),
+   then the states x1 = q, x2 = qd, x3 = qdd and their derivatives by central differences.
+3. :func:`build_training_set`: per joint, the state set h (:class:`StateSet`), the command u,
+   the joint's own states x = (x1, x2, x3) and the targets dx; split by run into
+   train / validation / test (deterministic from a seed, never inside a run); a
+   :class:`Normaliser` fitted on the train split only; a content hash.
+4. :meth:`TrainingSet.save_npz` / :meth:`TrainingSet.load_npz`.
+
+Sample alignment: row k pairs the state at sample k (h_k, x_k) with the command u_k that is
+in force from sample k on (excitation: the command held over the period after sample k;
+telemetry: ``u_applied``, the command the cab applies at sample k) and with the target at k.
+
+Targets (``form``):
+  * ``"continuous"``: dx = (dx1/dt, dx2/dt, dx3/dt) = (qd, qdd, qddd) at sample k, the time
+    derivatives of eq 14 (units rad/s, rad/s^2, rad/s^3).
+  * ``"discrete"``: dx = x[k+1] - x[k], one-period differences (rad, rad/s, rad/s^2 per
+    period): eq 14 integrated over one sampling period; ``TrainingSet.period`` converts.
+    The last sample of a run has no successor and is dropped.
+x1 is the *filtered* angle in both forms (with ``cutoff_hz=None`` no filter: x1 = q exactly).
+
+Filter cut-off (default 6 Hz, 4th-order Butterworth run forwards and backwards, so zero
+phase and an effective 8th-order magnitude): at 20 Hz sampling the Nyquist frequency is
+10 Hz, so of the plant's 2-30 Hz hydraulic modes only the 2-10 Hz part is seen at all (the
+rest aliases into the band). The valve excitation is 0.05-1.2 Hz (excitation.py), but the
+response carries the 2-6 Hz hydraulic modes strongly in x3 = qdd and in dx3, and the model
+has to learn them; sensor noise is white up to 10 Hz and differentiation amplifies it by
+(2 pi f)^n, so what lies above the modes is mostly noise. Measured on 20 emulator runs x
+10 s against the noiseless (sensor-lagged) angle, relative RMS error of x2 / x3 / dx3:
+no filter 0.04 / 0.14 / 0.26; 2 Hz 0.15 / 0.47 / 0.79; 4 Hz 0.06 / 0.22 / 0.42;
+6 Hz 0.04 / 0.13 / 0.25; 8 Hz 0.04 / 0.14 / 0.26. Lower cut-offs remove real hydraulic
+dynamics, higher ones let noise through; 6 Hz is the minimum. A real machine with noisier
+sensors may want less (check the spectrum of qdd). The sensors' own first-order lag is not
+undone: it is part of the plant as seen over the wire, and the lags in h let the model
+account for it. Derivatives are central differences on the sample grid (``np.gradient``,
+gain sin(w dt)/(w dt): 0.94 at 2 Hz, 0.76 at 4 Hz), applied to x1, x2 and x3 in turn, so
+x2, x3 and dx are consistent with one another; ``edge`` samples are trimmed at both ends of
+every run, where the filter's start-up and the one-sided differences are least accurate.
+
+Telemetry segmentation rule (:meth:`Recording.from_telemetry`): a row is *valid* when its
+``state`` is one of ``states`` (default ``running`` and ``armed_holding``: the supervisor
+has the machine armed and the cab applies commands), and its t, seq, epoch, q.* and
+command columns are finite; an optional channel (pressures, pump) present in the file
+(finite somewhere in it) must also be finite on the row. Valid rows are cut into segments:
+a new segment starts at an invalid row, a change of ``epoch`` (the cab or link restarted),
+a step in ``seq`` other than +1 (a lost or repeated state), or a step in t that is not
+positive or is larger than 1.5 periods. Every valid row ends up in exactly one segment; no
+row is interpolated. Segments too short for the filter and the lags are skipped when the
+training set is built (and counted in its metadata).
+
+For a new machine, step by step
+-------------------------------
+1. Describe the machine (machine TOML) and run the daemon with telemetry on
+   (``telemetry: <path>`` in its configuration) and its PD controller tracking random cubic
+   splines in the workspace, as in the paper's experiment (several hours; each time the
+   operator re-arms, a new segment starts, which is fine). Keep the pump running and the
+   pressure sensors reporting if the state set uses them.
+2. Convert: ``recs = Recording.from_telemetry("telemetry.csv")`` (several files: concatenate
+   the lists). The conversion uses only the columns the cab sent (q, u_applied, pressures,
+   pump) and the link fields (t, seq, epoch, state).
+3. Check: ``sum(r.duration for r in recs)`` against what you recorded, the number of
+   segments, ``np.ptp(r.q, axis=0)`` (the joints really moved across the workspace) and
+   ``np.abs(r.u_applied).max()`` (the valves were really driven); plot a few segments.
+   Long continuous segments are cut into blocks for splitting (``block_seconds``), so
+   validation and test data are not all from one session.
+4. Build and save: ``ts = build_training_set(recs, seed=0, block_seconds=60.0)``,
+   ``ts.save_npz("data/<machine>.npz")``; note ``ts.content_hash`` (it goes into the model's
+   metadata).
+5. Train the RevNM on ``ts.normalised("train", joint)`` with early stopping on
+   ``"validation"``; report eta on ``"test"`` (the model part of issue 5).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from scipy import signal
+
+from revnm_tools.excitation import ExcitationRuns
+
+JOINTS = ("boom", "arm")
+"""Joint order of the excavator machines (telemetry columns q.boom, q.arm, ...)."""
+SPLITS = ("train", "validation", "test")
+DEFAULT_STATES = ("running", "armed_holding")
+"""Telemetry supervisor states whose rows are kept (the cab applies commands in them)."""
+MAX_GAP_PERIODS = 1.5
+FORMAT_VERSION = 1
+
+Form = Literal["continuous", "discrete"]
+
+
+# --------------------------------------------------------------------------- recordings
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One continuous run: what the cab reported at each sample, in the machine's joint order.
+
+    ``t`` (T,) s; ``q`` (T, J) rad; ``u_applied`` (T, J) the valve command in force from the
+    sample on, -1..1; ``pressures`` (T, J, 2) Pa [cap, rod]; ``supply_pressure`` (T,) Pa;
+    ``displacement`` (T,) pump displacement fraction. The last three are None when not
+    reported.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    u_applied: np.ndarray
+    pressures: np.ndarray | None = None
+    supply_pressure: np.ndarray | None = None
+    displacement: np.ndarray | None = None
+    name: str = ""
+    joints: tuple[str, ...] = JOINTS
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        if self.q.shape != (n, len(self.joints)) or self.u_applied.shape != self.q.shape:
+            raise ValueError(
+                f"{self.name}: q {self.q.shape} and u_applied {self.u_applied.shape} must be "
+                f"({n}, {len(self.joints)})"
+            )
+        if self.pressures is not None and self.pressures.shape != (n, len(self.joints), 2):
+            raise ValueError(f"{self.name}: pressures {self.pressures.shape}")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def period(self) -> float:
+        """Median sampling period, s."""
+        return float(np.median(np.diff(self.t))) if len(self.t) > 1 else math.nan
+
+    @property
+    def duration(self) -> float:
+        return len(self.t) * self.period if len(self.t) > 1 else 0.0
+
+    @classmethod
+    def from_excitation(
+        cls, runs: ExcitationRuns, joints: tuple[str, ...] = JOINTS
+    ) -> list[Recording]:
+        """One recording per excitation run (the sensor readings and the applied command)."""
+        t = np.asarray(runs.t, dtype=np.float64)
+        return [
+            cls(
+                t=t,
+                q=runs.q[r].astype(np.float64),
+                u_applied=runs.u[r].astype(np.float64),
+                pressures=runs.pressure[r].astype(np.float64),
+                supply_pressure=runs.supply_pressure[r].astype(np.float64),
+                displacement=runs.displacement[r].astype(np.float64),
+                name=f"excitation/{r}",
+                joints=joints,
+            )
+            for r in range(runs.q.shape[0])
+        ]
+
+    @classmethod
+    def from_telemetry(
+        cls,
+        path: str | Path,
+        *,
+        joints: tuple[str, ...] | None = None,
+        command: str = "u_applied",
+        states: tuple[str, ...] = DEFAULT_STATES,
+        period: float | None = None,
+        max_gap_periods: float = MAX_GAP_PERIODS,
+    ) -> list[Recording]:
+        """Continuous segments of a daemon telemetry CSV (rule in the module docstring).
+
+        ``joints`` defaults to the ``q.<joint>`` columns in header order; ``command`` is the
+        per-joint command column (``u_applied``: what the cab applied; ``u``: what the daemon
+        sent); ``period`` defaults to the median positive step of t within an epoch.
+        """
+        path = Path(path)
+        with open(path, encoding="utf-8") as f:
+            header = f.readline().rstrip("\r\n").split(",")
+        col = {name: i for i, name in enumerate(header)}
+        if joints is None:
+            joints = tuple(c[2:] for c in header if c.startswith("q."))
+        if not joints:
+            raise ValueError(f"{path}: no q.<joint> columns")
+        needed = ["t", "seq", "epoch", "state"]
+        needed += [f"{k}.{j}" for k in ("q", command) for j in joints]
+        missing = [c for c in needed if c not in col]
+        if missing:
+            raise ValueError(f"{path}: telemetry lacks columns {missing}")
+        optional = [f"{side}.{j}" for j in joints for side in ("p_cap", "p_rod")]
+        optional += ["pump_p", "pump_disp"]
+        numeric = [c for c in needed if c != "state"] + [c for c in optional if c in col]
+        num = np.genfromtxt(
+            path,
+            delimiter=",",
+            skip_header=1,
+            usecols=[col[c] for c in numeric],
+            dtype=np.float64,
+            encoding="utf-8",
+            ndmin=2,
+        )
+        state = np.genfromtxt(
+            path,
+            delimiter=",",
+            skip_header=1,
+            usecols=[col["state"]],
+            dtype=str,
+            encoding="utf-8",
+            ndmin=1,
+        )
+        if num.size == 0:
+            return []
+        data = {c: num[:, i] for i, c in enumerate(numeric)}
+        n = num.shape[0]
+
+        def stack(prefix: str) -> np.ndarray:
+            return np.stack([data[f"{prefix}.{j}"] for j in joints], axis=-1)
+
+        q, u = stack("q"), stack(command)
+        p_cols = [f"{side}.{j}" for j in joints for side in ("p_cap", "p_rod")]
+        has_p = all(c in data for c in p_cols) and any(np.isfinite(data[c]).any() for c in p_cols)
+        pressures = (
+            np.stack([stack("p_cap"), stack("p_rod")], axis=-1) if has_p else None
+        )  # (T, J, 2)
+        supply = data.get("pump_p")
+        supply = supply if supply is not None and np.isfinite(supply).any() else None
+        disp = data.get("pump_disp")
+        disp = disp if disp is not None and np.isfinite(disp).any() else None
+
+        t, seq, epoch = data["t"], data["seq"], data["epoch"]
+        valid = np.isin(state, states)
+        valid &= np.isfinite(t) & np.isfinite(seq) & np.isfinite(epoch)
+        valid &= np.isfinite(q).all(axis=1) & np.isfinite(u).all(axis=1)
+        if pressures is not None:
+            valid &= np.isfinite(pressures).all(axis=(1, 2))
+        for channel in (supply, disp):
+            if channel is not None:
+                valid &= np.isfinite(channel)
+
+        same_epoch = epoch[1:] == epoch[:-1]
+        if period is None:
+            steps = np.diff(t)[same_epoch & valid[1:] & valid[:-1]]
+            steps = steps[steps > 0]
+            if steps.size == 0:
+                return []
+            period = float(np.median(steps))
+        dt = np.diff(t)
+        joined = (
+            valid[1:]
+            & valid[:-1]
+            & same_epoch
+            & (np.diff(seq) == 1)
+            & (dt > 0)
+            & (dt <= max_gap_periods * period)
+        )
+        out: list[Recording] = []
+        start = 0
+        for k in range(1, n + 1):
+            if k < n and joined[k - 1]:
+                continue
+            if valid[start]:
+                s = slice(start, k)
+                out.append(
+                    cls(
+                        t=t[s].copy(),
+                        q=q[s].copy(),
+                        u_applied=u[s].copy(),
+                        pressures=None if pressures is None else pressures[s].copy(),
+                        supply_pressure=None if supply is None else supply[s].copy(),
+                        displacement=None if disp is None else disp[s].copy(),
+                        name=f"{path.name}/epoch{int(epoch[start])}/seq{int(seq[start])}",
+                        joints=joints,
+                    )
+                )
+            start = k
+        return out
+
+
+# --------------------------------------------------------------------------- preprocessing
+
+
+@dataclass(frozen=True)
+class Preprocessing:
+    """Offline filtering and differentiation (defaults and their reasons: module docstring)."""
+
+    cutoff_hz: float | None = 6.0  #: Butterworth cut-off; None: no filtering
+    order: int = 4  #: Butterworth order (doubled in magnitude by filtfilt)
+    filter_pressures: bool = True  #: also low-pass pressures and pump channels
+    edge: int = 5  #: samples trimmed at both ends of every run
+
+
+@dataclass(frozen=True)
+class Processed:
+    """A recording after :func:`preprocess`: states and continuous-time derivatives."""
+
+    x: np.ndarray  #: (T, J, 3) x1 = q (filtered), x2 = qd, x3 = qdd
+    xdot: np.ndarray  #: (T, J, 3) qd, qdd, qddd
+    u: np.ndarray  #: (T, J)
+    pressures: np.ndarray | None  #: (T, J, 2)
+    supply_pressure: np.ndarray | None
+    displacement: np.ndarray | None
+    period: float
+
+
+def lowpass(y: np.ndarray, period: float, cutoff_hz: float | None, order: int = 4) -> np.ndarray:
+    """Zero-phase Butterworth low-pass along axis 0 (``filtfilt``); identity for None."""
+    if cutoff_hz is None:
+        return np.asarray(y, dtype=np.float64).copy()
+    nyquist = 0.5 / period
+    if not 0 < cutoff_hz < nyquist:
+        raise ValueError(f"cut-off {cutoff_hz} Hz must be in (0, {nyquist}) Hz")
+    b, a = signal.butter(order, cutoff_hz / nyquist)
+    return signal.filtfilt(b, a, np.asarray(y, dtype=np.float64), axis=0)
+
+
+def min_length(pre: Preprocessing) -> int:
+    """Shortest recording :func:`preprocess` accepts (filtfilt's padding needs more)."""
+    return 3 * (pre.order + 1) + 1 if pre.cutoff_hz is not None else 4
+
+
+def preprocess(rec: Recording, pre: Preprocessing = Preprocessing()) -> Processed:
+    """Filter the sensor channels and differentiate q three times (central differences)."""
+    if len(rec) < min_length(pre):
+        raise ValueError(f"{rec.name}: {len(rec)} samples, need at least {min_length(pre)}")
+    dt = rec.period
+    q = lowpass(rec.q, dt, pre.cutoff_hz, pre.order)
+    qd = np.gradient(q, dt, axis=0)
+    qdd = np.gradient(qd, dt, axis=0)
+    qddd = np.gradient(qdd, dt, axis=0)
+
+    def channel(y: np.ndarray | None) -> np.ndarray | None:
+        if y is None:
+            return None
+        cut = pre.cutoff_hz if pre.filter_pressures else None
+        return lowpass(y, dt, cut, pre.order)
+
+    return Processed(
+        x=np.stack([q, qd, qdd], axis=-1),
+        xdot=np.stack([qd, qdd, qddd], axis=-1),
+        u=np.asarray(rec.u_applied, dtype=np.float64),
+        pressures=channel(rec.pressures),
+        supply_pressure=channel(rec.supply_pressure),
+        displacement=channel(rec.displacement),
+        period=dt,
+    )
+
+
+# --------------------------------------------------------------------------- state set
+
+
+@dataclass(frozen=True)
+class StateSet:
+    """The state set h of one joint's RevNM (Fig. "RevNM": current and past available states).
+
+    Per joint j at sample k, in this order:
+      * own states x1, x2, x3 of joint j at k, k-1, ..., k-``own_lags``;
+      * the other joints' x1, x2, x3 at k, ..., k-``other_lags`` (None: not used);
+      * chamber pressures at k: ``pressures`` = "own" (joint j's cap, rod), "all" (every
+        joint's), or "none";
+      * ``pump``: supply pressure and displacement at k;
+      * past commands of joint j at k-1, ..., k-``command_lags`` (``u_k`` itself is the model
+        input u, never part of h); ``other_commands`` adds the other joints' commands at
+        k, ..., k-``command_lags``.
+    The paper's Δt is not included: the sampling period is constant.
+    Default: two past periods of the own states (the valve/pump lag spans about 0.1 s), the
+    other joint's current states (coupling through the linkage and the shared pump), own
+    pressures and the pump, and the last two commands (valve dynamics and the cab's latency).
+    """
+
+    own_lags: int = 2
+    other_lags: int | None = 0
+    pressures: Literal["none", "own", "all"] = "own"
+    pump: bool = True
+    command_lags: int = 2
+    other_commands: bool = False
+
+    @property
+    def max_lag(self) -> int:
+        return max(self.own_lags, self.other_lags or 0, self.command_lags)
+
+    def names(self, joints: tuple[str, ...], j: int) -> tuple[str, ...]:
+        """Column names of h for joint index ``j``."""
+        me, others = joints[j], [o for i, o in enumerate(joints) if i != j]
+
+        def lagged(name: str, lags: range) -> list[str]:
+            return [f"{name}[k]" if d == 0 else f"{name}[k-{d}]" for d in lags]
+
+        out: list[str] = []
+        for d in range(self.own_lags + 1):
+            out += lagged(f"{me}.x1", range(d, d + 1)) + lagged(f"{me}.x2", range(d, d + 1))
+            out += lagged(f"{me}.x3", range(d, d + 1))
+        if self.other_lags is not None:
+            for o in others:
+                for d in range(self.other_lags + 1):
+                    out += [n for i in (1, 2, 3) for n in lagged(f"{o}.x{i}", range(d, d + 1))]
+        if self.pressures != "none":
+            for o in [me] if self.pressures == "own" else list(joints):
+                out += [f"{o}.p_cap[k]", f"{o}.p_rod[k]"]
+        if self.pump:
+            out += ["supply_pressure[k]", "displacement[k]"]
+        out += lagged(f"{me}.u", range(1, self.command_lags + 1))
+        if self.other_commands:
+            for o in others:
+                out += lagged(f"{o}.u", range(self.command_lags + 1))
+        return tuple(out)
+
+    def features(self, p: Processed, j: int, k: np.ndarray) -> np.ndarray:
+        """(len(k), F) h of joint ``j`` at sample indices ``k`` (all >= ``max_lag``)."""
+        n_joints = p.x.shape[1]
+        others = [i for i in range(n_joints) if i != j]
+        cols: list[np.ndarray] = []
+        for d in range(self.own_lags + 1):
+            cols.append(p.x[k - d, j, :])
+        if self.other_lags is not None:
+            for o in others:
+                for d in range(self.other_lags + 1):
+                    cols.append(p.x[k - d, o, :])
+        if self.pressures != "none":
+            if p.pressures is None:
+                raise ValueError("state set uses pressures, the recording has none")
+            for o in [j] if self.pressures == "own" else range(n_joints):
+                cols.append(p.pressures[k, o, :])
+        if self.pump:
+            if p.supply_pressure is None or p.displacement is None:
+                raise ValueError("state set uses the pump, the recording has no pump channels")
+            cols.append(np.stack([p.supply_pressure[k], p.displacement[k]], axis=-1))
+        for d in range(1, self.command_lags + 1):
+            cols.append(p.u[k - d, j][:, None])
+        if self.other_commands:
+            for o in others:
+                for d in range(self.command_lags + 1):
+                    cols.append(p.u[k - d, o][:, None])
+        return np.concatenate(cols, axis=1)
+
+    def usable(self, rec: Recording) -> bool:
+        """Whether ``rec`` carries the channels this state set needs."""
+        if self.pressures != "none" and rec.pressures is None:
+            return False
+        return not (self.pump and (rec.supply_pressure is None or rec.displacement is None))
+
+
+# --------------------------------------------------------------------------- normaliser
+
+
+@dataclass
+class Normaliser:
+    """Min-max scaling to [0, 1] per column, fitted on the train split only.
+
+    ``ranges[name] = (lo, hi)`` arrays; a constant column (hi == lo) is scaled by 1 (it maps
+    to 0). Data outside the train range map outside [0, 1], deliberately (no clipping).
+    """
+
+    ranges: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+    @classmethod
+    def fit(cls, arrays: dict[str, np.ndarray]) -> Normaliser:
+        ranges = {}
+        for name, a in arrays.items():
+            a2 = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
+            ranges[name] = (a2.min(axis=0), a2.max(axis=0))
+        return cls(ranges)
+
+    def _scale(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.ranges[name]
+        span = hi - lo
+        return lo, np.where(span > 0, span, 1.0)
+
+    def transform(self, name: str, a: np.ndarray) -> np.ndarray:
+        lo, span = self._scale(name)
+        a = np.asarray(a, dtype=np.float64)
+        return ((a.reshape(len(a), -1) - lo) / span).reshape(a.shape)
+
+    def inverse(self, name: str, a: np.ndarray) -> np.ndarray:
+        lo, span = self._scale(name)
+        a = np.asarray(a, dtype=np.float64)
+        return (a.reshape(len(a), -1) * span + lo).reshape(a.shape)
+
+    def to_dict(self) -> dict[str, dict[str, list[float]]]:
+        """JSON-ready (for the ONNX metadata)."""
+        return {n: {"min": lo.tolist(), "max": hi.tolist()} for n, (lo, hi) in self.ranges.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, dict[str, list[float]]]) -> Normaliser:
+        return cls(
+            {n: (np.asarray(r["min"], float), np.asarray(r["max"], float)) for n, r in d.items()}
+        )
+
+
+# --------------------------------------------------------------------------- training set
+
+
+def split_runs(
+    n: int, seed: int, fractions: tuple[float, float, float] = (0.8, 0.1, 0.1)
+) -> dict[str, np.ndarray]:
+    """Indices 0..n-1 shuffled (from ``seed``) into train / validation / test, disjoint.
+
+    Validation and test get round(fraction * n) runs each, at least one each when n >= 3.
+    """
+    if n < 3:
+        raise ValueError(f"need at least 3 runs to split, got {n}")
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = max(1, round(fractions[1] * n))
+    n_test = max(1, round(fractions[2] * n))
+    n_train = n - n_val - n_test
+    if n_train < 1:
+        raise ValueError(f"{n} runs leave none for training with fractions {fractions}")
+    return {
+        "train": np.sort(order[:n_train]),
+        "validation": np.sort(order[n_train : n_train + n_val]),
+        "test": np.sort(order[n_train + n_val :]),
+    }
+
+
+ARRAYS = ("h", "u", "x", "dx", "run")
+"""Per split and joint: h (N, F), u (N,), x (N, 3) own states, dx (N, 3) targets, run (N,)."""
+NORMALISED = ("h", "u", "x", "dx")
+
+
+@dataclass
+class TrainingSet:
+    """Arrays per split and joint (``data[split][joint][name]``, names in ``ARRAYS``).
+
+    Physical units (float32); :meth:`normalised` applies the normaliser (fitted on the train
+    split; keys ``"<joint>.<name>"``). ``run`` indexes ``meta["runs"]`` (the block names).
+    """
+
+    data: dict[str, dict[str, dict[str, np.ndarray]]]
+    normaliser: Normaliser
+    meta: dict[str, Any]
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return tuple(self.meta["joints"])
+
+    @property
+    def period(self) -> float:
+        return float(self.meta["period"])
+
+    def feature_names(self, joint: str) -> tuple[str, ...]:
+        return tuple(self.meta["feature_names"][joint])
+
+    def normalised(self, split: str, joint: str) -> dict[str, np.ndarray]:
+        d = self.data[split][joint]
+        out = {n: self.normaliser.transform(f"{joint}.{n}", d[n]) for n in NORMALISED}
+        out["run"] = d["run"]
+        return out
+
+    def _flat(self) -> dict[str, np.ndarray]:
+        return {
+            f"{s}/{j}/{n}": a
+            for s, by_joint in self.data.items()
+            for j, arrays in by_joint.items()
+            for n, a in arrays.items()
+        }
+
+    @property
+    def content_hash(self) -> str:
+        """sha256 over every array (name, dtype, shape, bytes) and the build settings."""
+        h = hashlib.sha256()
+        for key, array in sorted(self._flat().items()):
+            a = np.ascontiguousarray(array)
+            h.update(f"{key}|{a.dtype.str}|{a.shape}".encode())
+            h.update(a.tobytes())
+        settings = {k: self.meta[k] for k in ("form", "state_set", "preprocessing", "joints")}
+        h.update(json.dumps(settings, sort_keys=True).encode())
+        return h.hexdigest()
+
+    def save_npz(self, path: str | Path) -> None:
+        meta = dict(self.meta, normaliser=self.normaliser.to_dict(), hash=self.content_hash)
+        np.savez_compressed(path, **self._flat(), meta=np.array(json.dumps(meta)))
+
+    @classmethod
+    def load_npz(cls, path: str | Path) -> TrainingSet:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            data: dict[str, dict[str, dict[str, np.ndarray]]] = {}
+            for key in z.files:
+                if key == "meta":
+                    continue
+                s, j, n = key.split("/")
+                data.setdefault(s, {}).setdefault(j, {})[n] = z[key]
+        normaliser = Normaliser.from_dict(meta.pop("normaliser"))
+        stored = meta.pop("hash")
+        ts = cls(data, normaliser, meta)
+        if ts.content_hash != stored:
+            raise ValueError(f"{path}: content hash mismatch (file damaged or edited)")
+        return ts
+
+
+def _samples(p: Processed, first: int, last: int, block: int | None, guard: int) -> np.ndarray:
+    """Sample indices first..last (inclusive) with a block id each, minus block-start guards."""
+    k = np.arange(first, last + 1)
+    if block is None:
+        return np.stack([k, np.zeros_like(k)], axis=-1)
+    b = (k - first) // block
+    keep = (k - first) % block >= guard
+    keep[b == 0] = True  # the first block already starts after the lags
+    return np.stack([k[keep], b[keep]], axis=-1)
+
+
+def build_training_set(
+    recordings: list[Recording],
+    *,
+    seed: int = 0,
+    form: Form = "continuous",
+    state_set: StateSet = StateSet(),
+    preprocessing: Preprocessing = Preprocessing(),
+    fractions: tuple[float, float, float] = (0.8, 0.1, 0.1),
+    block_seconds: float | None = None,
+) -> TrainingSet:
+    """Preprocess every recording, build h, u, x, dx per joint and split by run.
+
+    ``block_seconds`` cuts long recordings into blocks that are split independently (for
+    telemetry of long sessions); ``max_lag + 1`` samples at each block start are dropped, so
+    no row of one block uses a sample of the previous block (discrete targets use the next
+    sample, which is why it is +1). Recordings too short or lacking a channel the state set
+    needs are skipped and listed in ``meta["skipped"]``.
+    """
+    if form not in ("continuous", "discrete"):
+        raise ValueError(f"form must be 'continuous' or 'discrete', got {form!r}")
+    if not recordings:
+        raise ValueError("no recordings")
+    joints = recordings[0].joints
+    lag, edge = state_set.max_lag, preprocessing.edge
+    first = max(lag, edge)
+    tail = 1 if form == "discrete" else 0
+    need = max(min_length(preprocessing), first + edge + tail + 1)
+    units: list[tuple[str, Processed, np.ndarray]] = []  # (name, processed, samples of unit)
+    skipped: list[str] = []
+    periods = []
+    for rec in recordings:
+        if rec.joints != joints:
+            raise ValueError(f"{rec.name}: joints {rec.joints}, expected {joints}")
+        if len(rec) < need or not state_set.usable(rec):
+            skipped.append(rec.name)
+            continue
+        p = preprocess(rec, preprocessing)
+        periods.append(p.period)
+        last = len(rec) - 1 - max(edge, tail)
+        block = None if block_seconds is None else max(1, round(block_seconds / p.period))
+        ks = _samples(p, first, last, block, lag + 1)
+        for b in np.unique(ks[:, 1]):
+            name = rec.name if block is None else f"{rec.name}/block{int(b)}"
+            units.append((name, p, ks[ks[:, 1] == b, 0]))
+    if len(units) < 3:
+        raise ValueError(f"{len(units)} usable runs (skipped {len(skipped)}), need at least 3")
+    period = float(np.median(periods))
+    if not np.allclose(periods, period, rtol=1e-3):
+        raise ValueError(f"recordings have different sampling periods: {sorted(set(periods))}")
+    assignment = split_runs(len(units), seed, fractions)
+    data: dict[str, dict[str, dict[str, np.ndarray]]] = {}
+    for split, idx in assignment.items():
+        data[split] = {}
+        for j, joint in enumerate(joints):
+            parts: dict[str, list[np.ndarray]] = {n: [] for n in ARRAYS}
+            for r in idx:
+                _, p, k = units[r]
+                parts["h"].append(state_set.features(p, j, k))
+                parts["u"].append(p.u[k, j])
+                parts["x"].append(p.x[k, j, :])
+                if form == "continuous":
+                    parts["dx"].append(p.xdot[k, j, :])
+                else:
+                    parts["dx"].append(p.x[k + 1, j, :] - p.x[k, j, :])
+                parts["run"].append(np.full(len(k), r, dtype=np.int32))
+            data[split][joint] = {
+                n: np.concatenate(v).astype(np.int32 if n == "run" else np.float32)
+                for n, v in parts.items()
+            }
+    normaliser = Normaliser.fit(
+        {f"{j}.{n}": data["train"][j][n] for j in joints for n in NORMALISED}
+    )
+    meta = {
+        "version": FORMAT_VERSION,
+        "joints": list(joints),
+        "form": form,
+        "period": period,
+        "seed": seed,
+        "state_set": asdict(state_set),
+        "preprocessing": asdict(preprocessing),
+        "block_seconds": block_seconds,
+        "feature_names": {j: list(state_set.names(joints, i)) for i, j in enumerate(joints)},
+        "runs": [u[0] for u in units],
+        "splits": {s: idx.tolist() for s, idx in assignment.items()},
+        "skipped": skipped,
+    }
+    return TrainingSet(data, normaliser, meta)
