@@ -1,0 +1,361 @@
+"""The daemon's RevNM model: an ONNX file from ``tools/export_onnx.py`` run by onnxruntime
+(never torch). Graph layout and metadata keys: :mod:`revnm_tools.export`.
+
+* :func:`load_model` reads, validates against the machine description, builds a
+  single-threaded session tuned for one sample per call and warms it up. It refuses a file
+  that is unreadable, not ONNX, lacks a metadata key, is for another machine (digest), has
+  other joints or another format version, with a :class:`ModelError` naming file and reason.
+* :class:`RevnmModel` evaluates one sample in physical units: float64 numpy in and out, float32
+  inside (the graph's type; relative rounding ~6e-8, far below sensor noise). Real-time path:
+  :meth:`RevnmModel.inverse`, :meth:`RevnmModel.inverse_all`, :meth:`RevnmModel.forward` copy
+  into preallocated input buffers and run the session; only the tiny output arrays of
+  onnxruntime are allocated.
+* :class:`ModelSlot` holds the model in use and swaps in a new one only if it loads and
+  validates (deploy while running); loading is *not* real-time safe (run it off the tick,
+  e.g. in a thread: swapping the reference is atomic).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from revnm.machine import MachineDescription
+
+MODEL_FORMAT_VERSION = 1
+"""The model format this daemon reads (``revnm.format_version``)."""
+META_PREFIX = "revnm."
+REQUIRED_METADATA = (
+    "format_version",
+    "machine",
+    "machine_digest",
+    "joints",
+    "inputs",
+    "layout",
+    "normalisation",
+    "clamp",
+    "training_hash",
+    "training",
+    "created",
+    "versions",
+)
+WARMUP_RUNS = 50
+
+
+class ModelError(ValueError):
+    """A model file the daemon will not use: ``path`` and ``reason``."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = str(path)
+        self.reason = reason
+
+
+def session_options() -> ort.SessionOptions:
+    """Single-sample latency: one thread, sequential, all graph optimisations, no spinning."""
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.enable_mem_pattern = True
+    opts.log_severity_level = 3
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return opts
+
+
+@dataclass(frozen=True)
+class _Joint:
+    h: np.ndarray  # (1, F) input buffer, float32 (the graph's type)
+    dx: np.ndarray  # (1, 3)
+    xu: np.ndarray  # (1, 3)
+    inverse: np.ndarray  # (1, 3) output buffers: eq 15 (x2, x3, u)
+    t: np.ndarray  # (1, 3)
+    s: np.ndarray  # (1, 1)
+    forward: np.ndarray  # (1, 3)
+
+
+class RevnmModel:
+    """A validated, warmed-up model of one machine. Not thread-safe per instance: call it from
+    the tick only.
+
+    The session runs through IO bindings on preallocated buffers: inputs are copied into
+    float32 arrays the session reads in place, and it writes its outputs into float32
+    arrays, so a call allocates nothing but the returned tuple (and the T view). Every graph
+    input is bound on every run (onnxruntime requires it); the buffers of the joints not asked
+    for keep their last values and cost only their compute.
+    """
+
+    def __init__(self, path: Path, session: ort.InferenceSession, meta: dict[str, Any]) -> None:
+        self.path = path
+        self.session = session
+        self.meta = meta
+        self.joints: tuple[str, ...] = tuple(meta["joints"])
+        self.features = {j: len(meta["inputs"][j]) for j in self.joints}
+        self._j: dict[str, _Joint] = {
+            j: _Joint(
+                h=np.zeros((1, self.features[j]), np.float32),
+                dx=np.zeros((1, 3), np.float32),
+                xu=np.zeros((1, 3), np.float32),
+                inverse=np.zeros((1, 3), np.float32),
+                t=np.zeros((1, 3), np.float32),
+                s=np.zeros((1, 1), np.float32),
+                forward=np.zeros((1, 3), np.float32),
+            )
+            for j in self.joints
+        }
+        self._values: list[ort.OrtValue] = []  # keep the OrtValues (and their arrays) alive
+        self._inverse = {j: self._binding(self._inverse_outputs(j)) for j in self.joints}
+        self._inverse_all = self._binding(
+            [o for j in self.joints for o in self._inverse_outputs(j)]
+        )
+        self._forward = {
+            j: self._binding([(f"{j}.forward", self._j[j].forward)]) for j in self.joints
+        }
+
+    def _inverse_outputs(self, j: str) -> list[tuple[str, np.ndarray]]:
+        jt = self._j[j]
+        return [(f"{j}.inverse", jt.inverse), (f"{j}.T", jt.t), (f"{j}.S", jt.s)]
+
+    def _value(self, array: np.ndarray) -> ort.OrtValue:
+        value = ort.OrtValue.ortvalue_from_numpy(array)  # shares the array's memory
+        self._values.append(value)
+        return value
+
+    def _binding(self, outputs: list[tuple[str, np.ndarray]]) -> ort.IOBinding:
+        binding = self.session.io_binding()
+        for j, jt in self._j.items():
+            binding.bind_ortvalue_input(f"{j}.h", self._value(jt.h))
+            binding.bind_ortvalue_input(f"{j}.dx", self._value(jt.dx))
+            binding.bind_ortvalue_input(f"{j}.xu", self._value(jt.xu))
+        for name, array in outputs:
+            binding.bind_ortvalue_output(name, self._value(array))
+        return binding
+
+    @property
+    def training_hash(self) -> str:
+        return str(self.meta["training_hash"])
+
+    @property
+    def form(self) -> str:
+        """``continuous`` (dx are time derivatives) or ``discrete`` (one-period differences)."""
+        return str(self.meta["training"].get("form"))
+
+    def inverse(self, joint: str, h: np.ndarray, dx: np.ndarray) -> tuple[float, np.ndarray, float]:
+        """Real-time path. Eq 15 for one sample: (u, (T1, T2, T3), S) for state set ``h``
+        (F,) and desired derivatives ``dx`` (3,), physical units; T (a float64 copy, (3,))
+        and S in the model's normalised units."""
+        jt = self._j[joint]
+        jt.h[0] = h
+        jt.dx[0] = dx
+        self.session.run_with_iobinding(self._inverse[joint])
+        return float(jt.inverse[0, 2]), jt.t[0].astype(np.float64), float(jt.s[0, 0])
+
+    def inverse_all(
+        self, h: dict[str, np.ndarray] | tuple[np.ndarray, ...], dx: Any
+    ) -> list[tuple[float, np.ndarray, float]]:
+        """Real-time path. :meth:`inverse` of every joint in one session run (the per-tick
+        call of the controller); ``h`` and ``dx`` indexed by joint name or in joint order."""
+        for i, (j, jt) in enumerate(self._j.items()):
+            jt.h[0] = h[j] if isinstance(h, dict) else h[i]
+            jt.dx[0] = dx[j] if isinstance(dx, dict) else dx[i]
+        self.session.run_with_iobinding(self._inverse_all)
+        return [
+            (float(jt.inverse[0, 2]), jt.t[0].astype(np.float64), float(jt.s[0, 0]))
+            for jt in self._j.values()
+        ]
+
+    def forward(self, joint: str, h: np.ndarray, x2: float, x3: float, u: float) -> np.ndarray:
+        """Real-time path. Eq 14 for one sample: the predicted (dx1, dx2, dx3), physical
+        (a float64 copy, (3,))."""
+        jt = self._j[joint]
+        jt.h[0] = h
+        jt.xu[0, 0] = x2
+        jt.xu[0, 1] = x3
+        jt.xu[0, 2] = u
+        self.session.run_with_iobinding(self._forward[joint])
+        return jt.forward[0].astype(np.float64)
+
+    def warm_up(self, runs: int = WARMUP_RUNS) -> None:
+        """Run the graph a few times (first runs allocate and page in); not real-time."""
+        for _ in range(runs):
+            self.session.run_with_iobinding(self._inverse_all)
+            for binding in (*self._inverse.values(), *self._forward.values()):
+                self.session.run_with_iobinding(binding)
+
+
+def read_metadata(path: Path, session: ort.InferenceSession) -> dict[str, Any]:
+    props = session.get_modelmeta().custom_metadata_map
+    meta: dict[str, Any] = {}
+    for key in REQUIRED_METADATA:
+        full = META_PREFIX + key
+        if full not in props:
+            raise ModelError(path, f"missing metadata key {full!r}")
+    for full, text in props.items():
+        if full.startswith(META_PREFIX):
+            try:
+                meta[full[len(META_PREFIX) :]] = json.loads(text)
+            except json.JSONDecodeError as exc:
+                raise ModelError(path, f"metadata {full!r} is not JSON: {exc}") from None
+    return meta
+
+
+def validate(path: Path, meta: dict[str, Any], machine: MachineDescription) -> None:
+    """Raise :class:`ModelError` when ``meta`` does not fit ``machine`` or this daemon."""
+    if meta["format_version"] != MODEL_FORMAT_VERSION:
+        raise ModelError(
+            path,
+            f"model format version {meta['format_version']!r}, this daemon reads "
+            f"{MODEL_FORMAT_VERSION}",
+        )
+    if meta["machine_digest"] != machine.digest:
+        raise ModelError(
+            path,
+            f"model is for machine {meta['machine']!r} with description digest "
+            f"{str(meta['machine_digest'])[:12]}..., this machine {machine.name!r} has "
+            f"{machine.digest[:12]}... (retrain or re-export for this description)",
+        )
+    if tuple(meta["joints"]) != tuple(machine.joint_names):
+        raise ModelError(
+            path, f"model joints {meta['joints']} != machine joints {list(machine.joint_names)}"
+        )
+    for j in machine.joint_names:
+        if j not in meta["inputs"]:
+            raise ModelError(path, f"metadata 'revnm.inputs' has no entry for joint {j!r}")
+
+
+def _check_graph(path: Path, session: ort.InferenceSession, meta: dict[str, Any]) -> None:
+    inputs = {i.name: i.shape for i in session.get_inputs()}
+    outputs = {o.name for o in session.get_outputs()}
+    for j in meta["joints"]:
+        f = len(meta["inputs"][j])
+        want = {f"{j}.h": f, f"{j}.dx": 3, f"{j}.xu": 3}
+        for name, width in want.items():
+            if name not in inputs:
+                raise ModelError(path, f"graph has no input {name!r}")
+            if inputs[name][-1] != width:
+                raise ModelError(path, f"graph input {name!r} has shape {inputs[name]}")
+        for name in (f"{j}.inverse", f"{j}.T", f"{j}.S", f"{j}.forward"):
+            if name not in outputs:
+                raise ModelError(path, f"graph has no output {name!r}")
+
+
+def load_model(path: str | Path, machine: MachineDescription) -> RevnmModel:
+    """Load, validate against ``machine``, warm up. Not real-time safe.
+
+    Raises :class:`ModelError` (file and reason) for an unreadable file, a file that is not
+    a valid ONNX model, missing metadata, another machine digest, other joints, another
+    format version, or a graph without the documented inputs and outputs.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ModelError(path, f"unreadable: {exc.strerror or exc}") from None
+    try:
+        session = ort.InferenceSession(
+            data, sess_options=session_options(), providers=["CPUExecutionProvider"]
+        )
+    except Exception as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelError(path, f"not a valid ONNX model: {first[:200]}") from None
+    meta = read_metadata(path, session)
+    validate(path, meta, machine)
+    _check_graph(path, session, meta)
+    model = RevnmModel(path, session, meta)
+    try:
+        model.warm_up()
+    except Exception as exc:
+        raise ModelError(path, f"warm-up run failed: {exc}") from None
+    return model
+
+
+class ModelSlot:
+    """The model in use, swapped only for one that loads and validates.
+
+    ``slot.model`` is read by the tick (a plain attribute read); :meth:`load` and
+    :meth:`refresh` run off the tick. A failed load keeps the previous model and records the
+    error in ``last_error``.
+    """
+
+    def __init__(self, machine: MachineDescription, model: RevnmModel | None = None) -> None:
+        self.machine = machine
+        self.model = model
+        self.last_error: ModelError | None = None
+        self._lock = threading.Lock()
+        self._stamp: tuple[int, int, int] | None = None
+
+    def load(self, path: str | Path) -> bool:
+        """Load ``path``; True if it is now in use, False (previous model kept) otherwise."""
+        with self._lock:
+            stamp = _stamp(Path(path))
+            try:
+                model = load_model(path, self.machine)
+            except ModelError as exc:
+                self.last_error = exc
+                self._stamp = stamp  # don't retry the same broken file on every refresh
+                return False
+            self.model = model
+            self.last_error = None
+            self._stamp = stamp
+            return True
+
+    def refresh(self, path: str | Path) -> bool:
+        """Load ``path`` if it changed since the last attempt (inode, size, mtime; an
+        atomic deploy replaces the inode). True when a new model was swapped in."""
+        if _stamp(Path(path)) == self._stamp:
+            return False
+        return self.load(path)
+
+
+def _stamp(path: Path) -> tuple[int, int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return (st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def benchmark(model: RevnmModel, calls: int = 5000, warmup: int = 500, seed: int = 0) -> dict:
+    """Latency of single-sample calls, us: ``tick`` (:meth:`RevnmModel.inverse_all`, every
+    joint in one run: the per-tick cost), ``inverse.<joint>`` and ``forward.<joint>``;
+    median, p99 and max over ``calls`` calls after ``warmup``. Random inputs near the
+    normalisation ranges of the metadata. Not real-time safe (it is the measurement)."""
+    rng = np.random.default_rng(seed)
+    norm = model.meta["normalisation"]
+
+    def sample(name: str) -> np.ndarray:
+        lo, hi = np.asarray(norm[name]["min"]), np.asarray(norm[name]["max"])
+        return lo + rng.uniform(0.0, 1.0, lo.shape) * (hi - lo)
+
+    h = {j: sample(f"{j}.h") for j in model.joints}
+    dx = {j: sample(f"{j}.dx") for j in model.joints}
+    cases: dict[str, Any] = {"tick": lambda: model.inverse_all(h, dx)}
+    for j in model.joints:
+        cases[f"inverse.{j}"] = lambda j=j: model.inverse(j, h[j], dx[j])
+        cases[f"forward.{j}"] = lambda j=j: model.forward(j, h[j], 0.0, 0.0, 0.0)
+    out: dict[str, dict[str, float]] = {}
+    for name, call in cases.items():
+        for _ in range(warmup):
+            call()
+        times = np.empty(calls)
+        clock = time.perf_counter_ns
+        for i in range(calls):
+            t0 = clock()
+            call()
+            times[i] = clock() - t0
+        times /= 1e3
+        out[name] = {
+            "median_us": round(float(np.median(times)), 2),
+            "p99_us": round(float(np.percentile(times, 99)), 2),
+            "max_us": round(float(times.max()), 2),
+        }
+    return out

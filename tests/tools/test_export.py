@@ -1,0 +1,226 @@
+"""ONNX export (issue 5, "Export and deploy"): graph, metadata, parity, atomic deploy, CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from revnm.machine import MachineDescription, load_machine
+from revnm_hil.plant import PlantParams
+from revnm_tools import export as ex
+from revnm_tools.dataset import Recording, TrainingSet, build_training_set
+from revnm_tools.excitation import generate
+from revnm_tools.revnm_model import JointRevNM
+
+
+@pytest.fixture(scope="module")
+def machine() -> MachineDescription:
+    return load_machine()
+
+
+@pytest.fixture(scope="module")
+def training_set(machine: MachineDescription) -> TrainingSet:
+    runs = generate(PlantParams.from_machine(machine), 4, 4.0, seed=1)
+    return build_training_set(Recording.from_excitation(runs), seed=0)
+
+
+@pytest.fixture(scope="module")
+def source(training_set: TrainingSet) -> ex.ExportSource:
+    torch.manual_seed(0)
+    models = {
+        j: JointRevNM(len(training_set.feature_names(j)), clamp=0.8 if j == "arm" else 1.0)
+        for j in training_set.joints
+    }
+    return ex.ExportSource.from_training_set(models, training_set)
+
+
+@pytest.fixture(scope="module")
+def exported(
+    machine: MachineDescription, source: ex.ExportSource, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, float]]:
+    return ex.export(machine, source, tmp_path_factory.mktemp("models"))
+
+
+def test_export_passes_the_checker_and_has_the_documented_layout(
+    exported: tuple[Path, dict[str, float]], source: ex.ExportSource
+) -> None:
+    path, _ = exported
+    assert path.name == "excavator-39t.onnx"
+    proto = onnx.load(path)
+    onnx.checker.check_model(proto, full_check=True)
+    names_in = {i.name for i in proto.graph.input}
+    names_out = {o.name for o in proto.graph.output}
+    for j in source.joints:
+        lay = ex.layout(j, len(source.feature_names(j)))
+        assert set(lay["inputs"]) <= names_in and set(lay["outputs"]) <= names_out
+    assert len(names_in) == 3 * len(source.joints)
+
+
+def test_metadata_carries_machine_layout_normalisation_and_versions(
+    exported: tuple[Path, dict[str, float]],
+    machine: MachineDescription,
+    source: ex.ExportSource,
+    training_set: TrainingSet,
+) -> None:
+    path, errors = exported
+    props = {p.key: json.loads(p.value) for p in onnx.load(path).metadata_props}
+    for key in (*ex.REQUIRED_METADATA, "parity"):
+        assert ex.META_PREFIX + key in props, key
+    m = {k[len(ex.META_PREFIX) :]: v for k, v in props.items()}
+    assert m["format_version"] == ex.MODEL_FORMAT_VERSION
+    assert m["machine"] == machine.name and m["machine_digest"] == machine.digest
+    assert m["joints"] == list(machine.joint_names)
+    assert m["inputs"]["boom"] == list(training_set.feature_names("boom"))
+    assert m["normalisation"] == training_set.normaliser.to_dict()
+    assert m["clamp"] == {"boom": 1.0, "arm": 0.8}
+    assert m["training_hash"] == training_set.content_hash
+    assert m["training"]["form"] == training_set.meta["form"]
+    assert m["versions"]["torch"] == torch.__version__
+    assert m["versions"]["onnx"] == onnx.__version__
+    assert m["parity"] == pytest.approx(errors)
+
+
+def test_parity_torch_vs_onnxruntime_on_ten_thousand_inputs(
+    exported: tuple[Path, dict[str, float]],
+) -> None:
+    """Issue 5: max abs error <= 1e-5 in normalised units on 10^4 inputs per joint."""
+    _, errors = exported
+    assert set(errors) == {"boom", "arm"}
+    assert max(errors.values()) <= ex.PARITY_TOLERANCE
+
+
+def test_graph_in_physical_units_matches_torch_with_the_normaliser(
+    exported: tuple[Path, dict[str, float]], source: ex.ExportSource, training_set: TrainingSet
+) -> None:
+    """Feeding physical data of the training set gives the torch result de-normalised."""
+    path, _ = exported
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    norm = training_set.normaliser
+    feeds, want = {}, {}
+    for j in source.joints:
+        d = training_set.data["test"][j]
+        n = training_set.normalised("test", j)
+        feeds[f"{j}.h"] = d["h"].astype(np.float32)
+        feeds[f"{j}.dx"] = d["dx"].astype(np.float32)
+        feeds[f"{j}.xu"] = np.c_[d["x"][:, 1:3], d["u"]].astype(np.float32)
+        with torch.no_grad():
+            h = torch.from_numpy(n["h"]).float()
+            dxn = torch.from_numpy(n["dx"]).float()
+            u = source.models[j].inverse(h, dxn[:, 0], dxn[:, 1], dxn[:, 2])[2].double().numpy()
+        want[j] = norm.inverse(f"{j}.u", u[:, None])[:, 0]
+    names = [f"{j}.inverse" for j in source.joints]
+    got = dict(zip(names, sess.run(names, feeds), strict=True))
+    for j in source.joints:
+        lo, hi = norm.ranges[f"{j}.u"]
+        scale = float(hi[0] - lo[0])
+        assert np.max(np.abs(got[f"{j}.inverse"][:, 2] - want[j])) / scale <= 1e-5
+
+
+def test_export_refuses_a_machine_with_other_joints(
+    machine: MachineDescription, source: ex.ExportSource
+) -> None:
+    other = dataclasses.replace(machine, joints=machine.joints[::-1])
+    with pytest.raises(ValueError, match="joints"):
+        ex.build_model(other, source)
+
+
+@pytest.mark.parametrize("failing", ["fsync", "replace", "fdopen"])
+def test_deploy_is_atomic_when_the_write_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failing: str
+) -> None:
+    """A failure after part of the data is written, before or at the rename: the old file
+    stays whole and no temporary file is left behind."""
+    target = tmp_path / "m.onnx"
+    ex.deploy_bytes(b"old model", target)
+    real_fdopen = os.fdopen
+
+    class HalfWriter:
+        def __init__(self, fd: int, mode: str) -> None:
+            self.f = real_fdopen(fd, mode)
+
+        def __enter__(self) -> HalfWriter:
+            return self
+
+        def __exit__(self, *exc: object) -> None:
+            self.f.close()
+
+        def write(self, data: bytes) -> None:
+            self.f.write(data[: len(data) // 2])
+            self.f.flush()
+            raise OSError(28, "No space left on device")
+
+    def broken(*args: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    if failing == "fdopen":
+        monkeypatch.setattr(ex.os, "fdopen", HalfWriter)
+    else:
+        monkeypatch.setattr(ex.os, failing, broken)
+    with pytest.raises(OSError, match="No space"):
+        ex.deploy_bytes(b"new model " * 1000, target)
+    assert target.read_bytes() == b"old model"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx"]  # no temporary left
+
+
+def test_deploy_replaces_the_inode_so_readers_see_whole_files(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "m.onnx"
+    ex.deploy_bytes(b"one", target)
+    with open(target, "rb") as reader:  # a reader holding the old file keeps reading it whole
+        before = os.fstat(reader.fileno()).st_ino
+        ex.deploy_bytes(b"two", target)
+        assert reader.read() == b"one"
+    assert target.read_bytes() == b"two" and os.stat(target).st_ino != before
+
+
+def test_cli_exports_a_checkpoint(
+    tmp_path: Path, source: ex.ExportSource, capsys: pytest.CaptureFixture[str]
+) -> None:
+    ckpt = tmp_path / "ckpt.pt"
+    ex.save_checkpoint(ckpt, source)
+    loaded = ex.load_checkpoint(ckpt)
+    assert loaded.training_hash == source.training_hash
+    assert (
+        ex.main(["--checkpoint", str(ckpt), "--out", str(tmp_path / "models"), "--samples", "500"])
+        == 0
+    )
+    summary = json.loads(capsys.readouterr().out)
+    assert Path(summary["model"]).is_file()
+    assert max(summary["parity_max_abs"].values()) <= ex.PARITY_TOLERANCE
+
+
+def test_checkpoint_lacking_a_key_is_refused(tmp_path: Path) -> None:
+    ckpt = tmp_path / "bad.pt"
+    torch.save({"models": {}}, ckpt)
+    with pytest.raises(ValueError, match="clamp"):
+        ex.load_checkpoint(ckpt)
+
+
+def test_checkpoint_in_the_trainers_format_is_read(tmp_path: Path, source: ex.ExportSource) -> None:
+    """The layout of revnm_tools.train.save_checkpoint (built here by hand)."""
+    ckpt = tmp_path / "trained.pt"
+    payload = {
+        "version": 1,
+        "joints": list(source.joints),
+        "models": {
+            j: {"features": m.features, "clamp": m.clamp, "state_dict": m.state_dict()}
+            for j, m in source.models.items()
+        },
+        "meta": json.loads(json.dumps(dict(source.training_meta))),
+        "normaliser": source.normaliser.to_dict(),
+        "content_hash": source.training_hash,
+    }
+    torch.save(payload, ckpt)
+    loaded = ex.load_checkpoint(ckpt)
+    assert loaded.training_hash == source.training_hash
+    assert loaded.models["arm"].clamp == 0.8
+    for j in source.joints:
+        for k, v in source.models[j].state_dict().items():
+            assert torch.equal(loaded.models[j].state_dict()[k], v)

@@ -1,0 +1,514 @@
+"""Export trained RevNM joint models to one ONNX file per machine, and deploy it atomically
+(issue 5, "Export and deploy"). Workstation only (torch + onnx); the daemon reads the file
+with onnxruntime alone (:mod:`revnm_daemon.model`).
+
+Graph layout
+------------
+One graph, opset 17, IR 8, dynamic batch ``N``, float32 tensors. Per joint ``j`` (``boom``,
+``arm``, ...), everything in **physical units** except T and S (the min-max normalisation of
+the training set is baked into the constants, so the daemon feeds what it measures):
+
+======================  ======  ===============================================================
+name                    shape   meaning
+======================  ======  ===============================================================
+input  ``j.h``          (N, F)  state set h, columns ``metadata["revnm.inputs"][j]``
+input  ``j.dx``         (N, 3)  desired (dx1, dx2, dx3) for the inverse (eq 15)
+input  ``j.xu``         (N, 3)  (x2, x3, u) for the forward model (eq 14)
+output ``j.inverse``    (N, 3)  eq 15: (x2, x3, u) that produce ``j.dx``; column 2 is u
+output ``j.T``          (N, 3)  T1, T2, T3 of h, normalised units (as in the torch model)
+output ``j.S``          (N, 1)  S of h (exp(S): the normalised input gain; clamp * atan(MLP))
+output ``j.forward``    (N, 3)  eq 14: (dx1, dx2, dx3) predicted for ``j.xu``
+======================  ======  ===============================================================
+
+Units of dx follow the training set's ``form`` (``revnm.training``): time derivatives for
+``continuous``, one-period differences for ``discrete``. The physical form of T and S, if a
+controller needs it: with (lo, span) from ``revnm.normalisation`` (span 1 where min == max),
+``dx = lo_dx + span_dx (T + g (in - lo_in) / span_in)``, ``g = (1, 1, exp(S))``,
+``in = (x2, x3, u)``, ``lo_in``/``span_in`` the x columns 1, 2 and u.
+
+Every graph input is required by onnxruntime (it also runs every node, asked for or not): a
+caller that wants only one joint's inverse binds the other inputs too and asks only for the
+outputs it needs; the daemon keeps preallocated, bound buffers for that
+(:class:`revnm_daemon.model.RevnmModel`).
+
+Inside, per joint: ``Sub(h, lo_h)`` then the four MLPs (T1, T2, T3 and the MLP of S) fused
+into three Gemm nodes (layer 1 concatenated with 1/span_h folded in, F -> 256; layer 2
+block-diagonal 256 -> 256; layer 3 block-diagonal, which also emits the affine images of T
+that eq 14-15 need in physical units), a Split, Atan, and a handful of element-wise nodes
+(17 nodes per joint, 15 kernels once onnxruntime fuses Gemm + Relu). The zero blocks add exact
+zeros and the folding is exact algebra evaluated in float64 before rounding to float32, so
+the graph matches torch up to float32 rounding (parity below).
+
+Metadata (``metadata_props``, every value JSON)
+-----------------------------------------------
+``revnm.format_version`` (int, :data:`MODEL_FORMAT_VERSION`), ``revnm.machine`` (name),
+``revnm.machine_digest`` (:attr:`revnm.machine.MachineDescription.digest`), ``revnm.joints``
+(list, graph order), ``revnm.inputs`` ({joint: feature names of h}), ``revnm.layout``
+({joint: {inputs: {name: shape}, outputs: {name: shape}}}), ``revnm.normalisation``
+({"<joint>.<h|u|x|dx>": {min, max}}, :meth:`Normaliser.to_dict`), ``revnm.clamp``
+({joint: clamp}), ``revnm.training_hash`` (:attr:`TrainingSet.content_hash`),
+``revnm.training`` ({form, period, state_set, preprocessing}), ``revnm.created`` (UTC ISO 8601),
+``revnm.versions`` ({torch, onnx, revnm}), ``revnm.parity`` ({joint: max abs error vs torch
+in normalised units}, present when the export checked parity).
+
+Checkpoint (``tools/export_onnx.py --checkpoint``)
+--------------------------------------------------
+:func:`load_checkpoint` reads the checkpoints of :mod:`revnm_tools.train` (``models[joint] =
+{features, clamp, state_dict}``, ``meta``, ``normaliser``, ``content_hash``) and, for
+in-process use without the trainer, this module's own dict with the keys
+``models`` ({joint: JointRevNM state_dict}), ``clamp`` (float or {joint: float}),
+``normaliser`` (:meth:`Normaliser.to_dict`), ``training_meta`` (``TrainingSet.meta``: joints,
+feature_names, form, period, state_set, preprocessing) and ``training_hash``;
+:func:`save_checkpoint` writes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib.metadata import version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+from onnx import TensorProto, helper, numpy_helper
+
+from revnm.machine import MachineDescription, load_machine
+from revnm_tools.dataset import Normaliser, TrainingSet
+from revnm_tools.revnm_model import HIDDEN, JointRevNM
+
+MODEL_FORMAT_VERSION = 1
+OPSET = 17
+IR_VERSION = 8
+PARITY_TOLERANCE = 1e-5
+"""Max abs error torch vs onnxruntime, normalised units (issue 5)."""
+META_PREFIX = "revnm."
+REQUIRED_METADATA = (
+    "format_version",
+    "machine",
+    "machine_digest",
+    "joints",
+    "inputs",
+    "layout",
+    "normalisation",
+    "clamp",
+    "training_hash",
+    "training",
+    "created",
+    "versions",
+)
+
+
+@dataclass(frozen=True)
+class ExportSource:
+    """What an export needs besides the machine: the trained models and their training set's
+    normaliser, metadata and hash (a :class:`TrainingSet` or a checkpoint provides them)."""
+
+    models: Mapping[str, JointRevNM]
+    normaliser: Normaliser
+    training_meta: Mapping[str, Any]
+    training_hash: str
+
+    @classmethod
+    def from_training_set(cls, models: Mapping[str, JointRevNM], ts: TrainingSet) -> ExportSource:
+        return cls(dict(models), ts.normaliser, dict(ts.meta), ts.content_hash)
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return tuple(self.training_meta["joints"])
+
+    def feature_names(self, joint: str) -> tuple[str, ...]:
+        return tuple(self.training_meta["feature_names"][joint])
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def save_checkpoint(path: str | Path, source: ExportSource) -> None:
+    """Write the documented checkpoint dict (see the module docstring)."""
+    torch.save(
+        {
+            "models": {j: m.state_dict() for j, m in source.models.items()},
+            "clamp": {j: float(m.clamp) for j, m in source.models.items()},
+            "normaliser": source.normaliser.to_dict(),
+            "training_meta": json.loads(json.dumps(dict(source.training_meta))),
+            "training_hash": source.training_hash,
+        },
+        path,
+    )
+
+
+def load_checkpoint(path: str | Path) -> ExportSource:
+    """Read a checkpoint: the format of :func:`revnm_tools.train.save_checkpoint` (keys
+    ``models[joint] = {features, clamp, state_dict}``, ``meta``, ``normaliser``,
+    ``content_hash``) or this module's (module docstring). Raises ValueError naming the file
+    and the key. Loaded with ``weights_only=True``."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{path}: not a checkpoint dict")
+    trained = "content_hash" in ckpt  # revnm_tools.train's format
+    keys = (
+        ("models", "meta", "normaliser", "content_hash")
+        if trained
+        else ("models", "clamp", "normaliser", "training_meta", "training_hash")
+    )
+    for key in keys:
+        if ckpt.get(key) is None:
+            raise ValueError(f"{path}: checkpoint lacks key {key!r}")
+    meta = ckpt["meta"] if trained else ckpt["training_meta"]
+    models: dict[str, JointRevNM] = {}
+    for joint in meta["joints"]:
+        if joint not in ckpt["models"]:
+            raise ValueError(f"{path}: checkpoint has no model for joint {joint!r}")
+        entry = ckpt["models"][joint]
+        if trained:
+            clamp, state = entry["clamp"], entry["state_dict"]
+        else:
+            c = ckpt["clamp"]
+            clamp, state = (c[joint] if isinstance(c, dict) else c), entry
+        model = JointRevNM(len(meta["feature_names"][joint]), float(clamp))
+        model.load_state_dict(state)
+        models[joint] = model.eval()
+    digest = ckpt["content_hash"] if trained else ckpt["training_hash"]
+    return ExportSource(models, Normaliser.from_dict(ckpt["normaliser"]), meta, str(digest))
+
+
+# --------------------------------------------------------------------------- graph
+
+
+def _scale(normaliser: Normaliser, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, span) as the normaliser uses them (span 1 for a constant column)."""
+    lo, hi = normaliser.ranges[name]
+    lo = np.asarray(lo, np.float64).reshape(-1)
+    span = np.asarray(hi, np.float64).reshape(-1) - lo
+    return lo, np.where(span > 0, span, 1.0)
+
+
+def _layers(model: JointRevNM) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The fused (W, b) of the three layers, float64, W as (out, in) (Gemm transB=1):
+    layer 1 concatenated, layers 2 and 3 block-diagonal; outputs T1, T2, T3, MLP of S."""
+    mlps = (model.t1, model.t2, model.t3, model.s)
+    lin = [[m[i] for i in (0, 2, 4)] for m in mlps]
+
+    def w(layer: torch.nn.Linear) -> np.ndarray:
+        return layer.weight.detach().double().numpy()
+
+    def b(layer: torch.nn.Linear) -> np.ndarray:
+        return layer.bias.detach().double().numpy()
+
+    w1 = np.concatenate([w(ls[0]) for ls in lin])
+    w2 = np.zeros((4 * HIDDEN, 4 * HIDDEN))
+    w3 = np.zeros((4, 4 * HIDDEN))
+    for k, ls in enumerate(lin):
+        block = slice(k * HIDDEN, (k + 1) * HIDDEN)
+        w2[block, block] = w(ls[1])
+        w3[k, block] = w(ls[2])[0]
+    return [
+        (w1, np.concatenate([b(ls[0]) for ls in lin])),
+        (w2, np.concatenate([b(ls[1]) for ls in lin])),
+        (w3, np.concatenate([b(ls[2]) for ls in lin])),
+    ]
+
+
+def layout(joint: str, features: int) -> dict[str, dict[str, list[Any]]]:
+    """Input and output names and shapes of one joint (the table in the module docstring)."""
+    return {
+        "inputs": {f"{joint}.h": ["N", features], f"{joint}.dx": ["N", 3], f"{joint}.xu": ["N", 3]},
+        "outputs": {
+            f"{joint}.inverse": ["N", 3],
+            f"{joint}.T": ["N", 3],
+            f"{joint}.S": ["N", 1],
+            f"{joint}.forward": ["N", 3],
+        },
+    }
+
+
+def _joint_nodes(
+    joint: str, model: JointRevNM, normaliser: Normaliser
+) -> tuple[list[onnx.NodeProto], list[onnx.TensorProto]]:
+    """The nodes of one joint; the algebra of eq 14-15 and of the (de-)normalisation is
+    folded into the constants so a tick runs few kernels (the module docstring)."""
+    nodes: list[onnx.NodeProto] = []
+    inits: list[onnx.TensorProto] = []
+    j = joint
+
+    def const(name: str, value: np.ndarray, dtype: type = np.float32) -> str:
+        full = f"{j}/{name}"
+        inits.append(numpy_helper.from_array(np.ascontiguousarray(value, dtype), full))
+        return full
+
+    def node(op: str, inputs: list[str], outputs: list[str] | str, **attrs: Any) -> str:
+        outs = [outputs] if isinstance(outputs, str) else outputs
+        nodes.append(helper.make_node(op, inputs, outs, name=outs[0], **attrs))
+        return outs[0]
+
+    h_lo, h_span = _scale(normaliser, f"{j}.h")
+    dx_lo, dx_span = _scale(normaliser, f"{j}.dx")
+    x_lo, x_span = _scale(normaliser, f"{j}.x")
+    u_lo, u_span = _scale(normaliser, f"{j}.u")
+    in_lo = np.concatenate([x_lo[1:3], u_lo])  # (x2, x3, u)
+    in_span = np.concatenate([x_span[1:3], u_span])
+
+    (w1, b1), (w2, b2), (w3, b3) = _layers(model)
+    # layer 1 on h - lo: the 1/span of the normalisation folded into the weights
+    w1 = w1 / h_span
+    # layer 3: besides T (3) and the MLP of S (1), the affine images of T that eq 15 and
+    # eq 14 need in physical units (exact algebra, evaluated in float64 here):
+    #   z = -(in_span/dx_span) (dx_lo + dx_span T)   (inverse: in = in_lo + ginv (a dx + z))
+    #   q = dx_lo + dx_span T                        (forward: dx = q + gain (in - in_lo))
+    a = in_span / dx_span
+    wt, bt = w3[:3], b3[:3]
+    w_q, b_q = dx_span[:, None] * wt, dx_lo + dx_span * bt
+    w_z, b_z = -a[:, None] * w_q, -a * b_q
+    w3 = np.concatenate([wt, w3[3:4], w_z, w_q])
+    b3 = np.concatenate([bt, b3[3:4], b_z, b_q])
+
+    y = node("Sub", [f"{j}.h", const("h_lo", h_lo)], f"{j}/h_c")
+    for k, (w, b) in enumerate([(w1, b1), (w2, b2), (w3, b3)], start=1):
+        y = node("Gemm", [y, const(f"w{k}", w), const(f"b{k}", b)], f"{j}/gemm{k}", transB=1)
+        if k < 3:
+            y = node("Relu", [y], f"{j}/relu{k}")
+    node(
+        "Split",
+        [y, const("split", np.array([3, 1, 3, 3]), np.int64)],
+        [f"{j}.T", f"{j}/s_mlp", f"{j}/z", f"{j}/q"],
+        axis=1,
+    )
+    s_atan = node("Atan", [f"{j}/s_mlp"], f"{j}/s_atan")
+    node("Mul", [s_atan, const("clamp", np.array(model.clamp))], f"{j}.S")
+    # inverse (eq 15): in = in_lo + ginv (a dx + z), ginv = (1, 1, exp(-S))
+    mask = np.array([[0.0, 0.0, -model.clamp]])
+    ginv = node("Exp", [node("Mul", [s_atan, const("mask", mask)], f"{j}/si")], f"{j}/ginv")
+    adz = node("Gemm", [f"{j}.dx", const("a", np.diag(a)), f"{j}/z"], f"{j}/adz")
+    node("Add", [node("Mul", [ginv, adz], f"{j}/inv_c"), const("in_lo", in_lo)], f"{j}.inverse")
+    # forward (eq 14): dx = q + (ratio (in - in_lo)) / ginv, ratio = dx_span / in_span
+    ratio = dx_span / in_span
+    rxu = node(
+        "Gemm",
+        [f"{j}.xu", const("ratio", np.diag(ratio)), const("r_lo", -ratio * in_lo)],
+        f"{j}/rxu",
+    )
+    node("Add", [f"{j}/q", node("Div", [rxu, ginv], f"{j}/g_xu")], f"{j}.forward")
+    return nodes, inits
+
+
+def build_model(
+    machine: MachineDescription,
+    source: ExportSource,
+    *,
+    created: str | None = None,
+) -> onnx.ModelProto:
+    """The ONNX model (graph + metadata, no parity entry) of ``source`` for ``machine``."""
+    joints = source.joints
+    if tuple(machine.joint_names) != joints:
+        raise ValueError(f"machine joints {machine.joint_names} != training joints {joints}")
+    nodes: list[onnx.NodeProto] = []
+    inits: list[onnx.TensorProto] = []
+    inputs, outputs = [], []
+    lay = {}
+    for joint in joints:
+        model = source.models[joint]
+        features = len(source.feature_names(joint))
+        if model.features != features:
+            raise ValueError(f"{joint}: model has {model.features} features, data {features}")
+        n, i = _joint_nodes(joint, model, source.normaliser)
+        nodes += n
+        inits += i
+        lay[joint] = layout(joint, features)
+        for name, shape in lay[joint]["inputs"].items():
+            inputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, shape))
+        for name, shape in lay[joint]["outputs"].items():
+            outputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, shape))
+    graph = helper.make_graph(nodes, f"revnm-{machine.name}", inputs, outputs, inits)
+    proto = helper.make_model(
+        graph,
+        opset_imports=[helper.make_opsetid("", OPSET)],
+        producer_name="revnm_tools.export",
+        ir_version=IR_VERSION,
+    )
+    meta = source.training_meta
+    values = {
+        "format_version": MODEL_FORMAT_VERSION,
+        "machine": machine.name,
+        "machine_digest": machine.digest,
+        "joints": list(joints),
+        "inputs": {j: list(source.feature_names(j)) for j in joints},
+        "layout": lay,
+        "normalisation": source.normaliser.to_dict(),
+        "clamp": {j: float(source.models[j].clamp) for j in joints},
+        "training_hash": source.training_hash,
+        "training": {k: meta.get(k) for k in ("form", "period", "state_set", "preprocessing")},
+        "created": created or _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "versions": {"torch": torch.__version__, "onnx": onnx.__version__, "revnm": _revnm()},
+    }
+    set_metadata(proto, values)
+    onnx.checker.check_model(proto, full_check=True)
+    return proto
+
+
+def _revnm() -> str:
+    try:
+        return version("revnm")
+    except Exception:
+        return "unknown"
+
+
+def set_metadata(proto: onnx.ModelProto, values: Mapping[str, Any]) -> None:
+    """Set ``revnm.<key>`` metadata_props to the JSON of each value (replacing old ones)."""
+    existing = {p.key: p for p in proto.metadata_props}
+    for key, value in values.items():
+        full = META_PREFIX + key
+        text = json.dumps(value, sort_keys=True)
+        if full in existing:
+            existing[full].value = text
+        else:
+            proto.metadata_props.append(onnx.StringStringEntryProto(key=full, value=text))
+
+
+# --------------------------------------------------------------------------- parity
+
+
+def parity(
+    proto: onnx.ModelProto, source: ExportSource, samples: int = 10_000, seed: int = 0
+) -> dict[str, float]:
+    """Max abs error onnxruntime vs torch per joint, in normalised units, over ``samples``
+    random inputs (normalised h, dx, x2, x3, u uniform in [-0.1, 1.1], mapped to physical
+    units for the graph), across the outputs T, S, inverse (x2, x3, u) and forward dx."""
+    sess = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(seed)
+    norm = source.normaliser
+    feeds: dict[str, np.ndarray] = {}
+    wanted: dict[str, dict[str, np.ndarray]] = {}
+    scales: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+    for joint in source.joints:
+        model = source.models[joint].eval()
+        dx_lo, dx_span = _scale(norm, f"{joint}.dx")
+        x_lo, x_span = _scale(norm, f"{joint}.x")
+        u_lo, u_span = _scale(norm, f"{joint}.u")
+        in_lo, in_span = np.r_[x_lo[1:3], u_lo], np.r_[x_span[1:3], u_span]
+        scales[joint] = (dx_lo, dx_span, in_lo, in_span)
+        hn = rng.uniform(-0.1, 1.1, (samples, model.features)).astype(np.float32)
+        dxn = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
+        xun = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
+        h_lo, h_span = _scale(norm, f"{joint}.h")
+        feeds[f"{joint}.h"] = (hn * h_span + h_lo).astype(np.float32)
+        feeds[f"{joint}.dx"] = (dxn * dx_span + dx_lo).astype(np.float32)
+        feeds[f"{joint}.xu"] = (xun * in_span + in_lo).astype(np.float32)
+        with torch.no_grad():
+            h, d, xu = torch.from_numpy(hn), torch.from_numpy(dxn), torch.from_numpy(xun)
+            t1, t2, t3, s = model.terms(h)
+            inv = model.inverse(h, d[:, 0], d[:, 1], d[:, 2])
+            fwd = model(h, xu[:, 0], xu[:, 1], xu[:, 2])
+        wanted[joint] = {
+            "T": torch.stack([t1, t2, t3], 1).numpy(),
+            "S": s[:, None].numpy(),
+            "inverse": torch.stack(inv, 1).numpy(),
+            "forward": torch.stack(fwd, 1).numpy(),
+        }
+    names = [f"{j}.{k}" for j in source.joints for k in wanted[j]]
+    got = dict(zip(names, sess.run(names, feeds), strict=True))
+    errors = {}
+    for joint in source.joints:
+        dx_lo, dx_span, in_lo, in_span = scales[joint]
+        back = {
+            "T": got[f"{joint}.T"].astype(np.float64),
+            "S": got[f"{joint}.S"].astype(np.float64),
+            "inverse": (got[f"{joint}.inverse"] - in_lo) / in_span,
+            "forward": (got[f"{joint}.forward"] - dx_lo) / dx_span,
+        }
+        errors[joint] = max(
+            float(np.max(np.abs(back[k] - wanted[joint][k].astype(np.float64)))) for k in back
+        )
+    return errors
+
+
+# --------------------------------------------------------------------------- deploy
+
+
+def deploy_bytes(data: bytes, target: str | Path) -> Path:
+    """Write ``data`` to ``target`` atomically: a temporary file in the same directory,
+    fsync, ``os.replace``, fsync of the directory. A reader sees the old file or the new
+    one, never part of one; on failure the temporary file is removed and the old file stays."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    dir_fd = os.open(target.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+    return target
+
+
+def model_path(out_dir: str | Path, machine: MachineDescription) -> Path:
+    """Where the model of ``machine`` lives in a model directory: ``<dir>/<machine>.onnx``."""
+    return Path(out_dir) / f"{machine.name}.onnx"
+
+
+def export(
+    machine: MachineDescription,
+    source: ExportSource,
+    out_dir: str | Path,
+    *,
+    samples: int = 10_000,
+    tolerance: float = PARITY_TOLERANCE,
+) -> tuple[Path, dict[str, float]]:
+    """Build, check (onnx.checker, parity on ``samples`` inputs), and deploy atomically.
+
+    Returns (path, parity errors per joint). Raises ValueError, deploying nothing, when a
+    parity error exceeds ``tolerance``.
+    """
+    proto = build_model(machine, source)
+    errors = parity(proto, source, samples)
+    worst = max(errors.values())
+    if not worst <= tolerance:
+        raise ValueError(f"parity torch vs onnxruntime {errors} exceeds {tolerance}")
+    set_metadata(proto, {"parity": errors})
+    onnx.checker.check_model(proto)
+    return deploy_bytes(proto.SerializeToString(), model_path(out_dir, machine)), errors
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``tools/export_onnx.py --checkpoint ckpt.pt --out models/ [--machine NAME|PATH]``:
+    export, check, deploy atomically to ``<out>/<machine>.onnx``; prints a JSON summary."""
+    parser = argparse.ArgumentParser(prog="export_onnx.py", description=main.__doc__)
+    parser.add_argument("--checkpoint", required=True, type=Path)
+    parser.add_argument("--out", required=True, type=Path, help="model directory")
+    parser.add_argument("--machine", default="excavator-39t", help="shipped name or YAML path")
+    parser.add_argument("--samples", type=int, default=10_000, help="parity inputs per joint")
+    args = parser.parse_args(argv)
+    machine = load_machine(args.machine)
+    path, errors = export(machine, load_checkpoint(args.checkpoint), args.out, samples=args.samples)
+    print(
+        json.dumps(
+            {
+                "model": str(path),
+                "machine": machine.name,
+                "machine_digest": machine.digest,
+                "parity_max_abs": errors,
+                "samples": args.samples,
+            },
+            indent=2,
+        )
+    )
+    return 0
