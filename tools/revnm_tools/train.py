@@ -1,0 +1,479 @@
+"""Training of the per-joint RevNMs (issue 5, "Model"; paper, "Training").
+
+One :class:`~revnm_tools.revnm_model.JointRevNM` per joint, trained on the normalised train
+split with Adam on LossY + LossX (:func:`~revnm_tools.revnm_model.bidirectional_losses`: the
+forward and the inverse direction from the same weights), mini-batches drawn by a seeded
+permutation each epoch, early stopping on the validation loss (LossY + LossX over the whole
+validation split after every epoch) with the best weights restored.
+
+Deterministic from ``seed``: ``torch.manual_seed`` and a seeded generator for the batch order,
+a fixed number of CPU threads (``threads``, default 2); the same data, seed and settings give
+the same weights bit for bit on the same machine and torch build.
+
+Checkpoints (:func:`save_checkpoint`, a ``.pt`` file loadable with ``weights_only=True``):
+the state dicts, the feature count and clamp per joint, the training set's meta, normaliser
+and content hash, the training configuration and the loss history.
+
+CLI (``tools/train.py``): generates excitation data (:mod:`revnm_tools.excitation`), builds
+the training set (default ``--form discrete``, the default :class:`StateSet`), trains and
+writes ``<out>.pt``, ``<out>.losses.png``, ``<out>.eta.png`` and ``<out>.json`` (eta per joint
+on the held-out test runs, also at other small-|dx| thresholds, and the wall times).
+
+Measured on the 2-core workstation (torch 2.13 CPU, 2 threads), ``python tools/train.py
+--runs 2000 --duration 18 --seed 1 --time-budget 300 --out out/model`` (10 simulated hours,
+560k train rows per joint; 5 s generation, 3 s training set, 305 s training, about 5-7 s per
+epoch and joint, 30 epochs each, stopped by the time budget, still improving): eta on the
+test runs boom 0.982, arm 0.978 with |dx| < 4 quanta (7e-4 rad per period) excluded (29 % /
+23 % of the test samples). The threshold matters: 2 quanta 0.974 / 0.964, 1 quantum
+0.962 / 0.946. With a constant learning rate (``--lr-plateau 0``) the same budget gave
+boom 0.973, arm 0.978.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import numpy as np
+import torch
+
+from revnm.machine import load_machine
+from revnm_hil.plant import PlantParams
+from revnm_tools.dataset import Normaliser, Recording, StateSet, TrainingSet, build_training_set
+from revnm_tools.excitation import generate
+from revnm_tools.metrics import (
+    EtaResult,
+    default_min_change,
+    plot_eta_histograms,
+    prediction_accuracy,
+)
+from revnm_tools.revnm_model import JointRevNM, bidirectional_losses
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+try:
+    from tqdm import tqdm
+except ImportError:  # optional: a plain stderr line instead
+    tqdm = None
+
+CHECKPOINT_VERSION = 1
+HISTORY_KEYS = ("train_loss_y", "train_loss_x", "val_loss_y", "val_loss_x")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    seed: int = 0
+    epochs: int = 100
+    batch_size: int = 512
+    lr: float = 1e-3
+    patience: int = 10
+    clamp: float = 1.0
+    time_budget: float | None = None  #: s of training for all joints together (split evenly)
+    lr_plateau: int | None = 3  #: halve lr after this many epochs without improvement
+    threads: int = 2
+    device: str = "cpu"
+
+
+@dataclass
+class TrainResult:
+    """``models[joint]`` (best weights, eval mode); ``history[joint][key]`` per epoch for
+    ``HISTORY_KEYS`` (mean over the epoch's batches for train, the whole split for val);
+    ``best_epoch[joint]`` (0-based); ``stopped[joint]``: "epochs", "patience" or "time";
+    ``seconds[joint]``: wall time of training."""
+
+    models: dict[str, JointRevNM]
+    history: dict[str, dict[str, list[float]]]
+    best_epoch: dict[str, int]
+    stopped: dict[str, str]
+    seconds: dict[str, float]
+    config: TrainConfig
+    meta: dict[str, Any] = field(default_factory=dict)
+    normaliser: Normaliser | None = None
+    content_hash: str = ""
+
+    def best_val_loss(self, joint: str) -> float:
+        h, e = self.history[joint], self.best_epoch[joint]
+        return h["val_loss_y"][e] + h["val_loss_x"][e]
+
+
+class _Progress:
+    """tqdm when installed, else one self-overwriting stderr line."""
+
+    def __init__(self, total: int, desc: str, enabled: bool) -> None:
+        self.enabled, self.total, self.desc, self.n = enabled, total, desc, 0
+        self.bar = None
+        if enabled and tqdm is not None:
+            self.bar = tqdm(total=total, desc=desc, unit="epoch")
+
+    def update(self, text: str) -> None:
+        self.n += 1
+        if not self.enabled:
+            return
+        if self.bar is not None:
+            self.bar.set_postfix_str(text)
+            self.bar.update(1)
+        else:
+            print(f"\r{self.desc}: epoch {self.n}/{self.total} {text}   ", end="", file=sys.stderr)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        elif self.enabled:
+            print(file=sys.stderr)
+
+
+def _tensors(ts: TrainingSet, split: str, joint: str, device: str) -> dict[str, torch.Tensor]:
+    d = ts.normalised(split, joint)
+    return {
+        n: torch.as_tensor(d[n], dtype=torch.float32, device=device) for n in ("h", "u", "x", "dx")
+    }
+
+
+def _losses(model: JointRevNM, d: dict[str, torch.Tensor], idx=None):
+    h, u, x, dx = (d[n] if idx is None else d[n][idx] for n in ("h", "u", "x", "dx"))
+    return bidirectional_losses(model, h, x[:, 1], x[:, 2], u, (dx[:, 0], dx[:, 1], dx[:, 2]))
+
+
+@torch.no_grad()
+def _evaluate(
+    model: JointRevNM, d: dict[str, torch.Tensor], chunk: int = 65536
+) -> tuple[float, float]:
+    n = len(d["u"])
+    ly = lx = 0.0
+    for i in range(0, n, chunk):
+        idx = slice(i, min(n, i + chunk))
+        y, x = _losses(model, d, idx)
+        w = (idx.stop - idx.start) / n
+        ly += float(y) * w
+        lx += float(x) * w
+    return ly, lx
+
+
+def train(
+    training_set: TrainingSet,
+    *,
+    seed: int = 0,
+    epochs: int = 100,
+    batch_size: int = 512,
+    lr: float = 1e-3,
+    patience: int = 10,
+    clamp: float = 1.0,
+    device: str = "cpu",
+    progress: bool = True,
+    time_budget: float | None = None,
+    lr_plateau: int | None = 3,
+    threads: int = 2,
+) -> TrainResult:
+    """Train one JointRevNM per joint of ``training_set`` (module docstring).
+
+    ``time_budget`` (s, optional) bounds the training wall time of all joints together; each
+    joint gets an even share and stops after the epoch that exceeds it. ``lr_plateau``: the
+    learning rate is halved after that many epochs without a new best validation loss
+    (``torch.optim.lr_scheduler.ReduceLROnPlateau``; None: constant ``lr``).
+    """
+    config = TrainConfig(
+        seed, epochs, batch_size, lr, patience, clamp, time_budget, lr_plateau, threads, device
+    )
+    torch.set_num_threads(threads)
+    joints = training_set.joints
+    result = TrainResult(
+        {},
+        {},
+        {},
+        {},
+        {},
+        config,
+        dict(training_set.meta),
+        training_set.normaliser,
+        training_set.content_hash,
+    )
+    for j, joint in enumerate(joints):
+        t0 = time.perf_counter()
+        torch.manual_seed(seed * 1000 + j)
+        gen = torch.Generator().manual_seed(seed * 1000 + j)
+        tr = _tensors(training_set, "train", joint, device)
+        va = _tensors(training_set, "validation", joint, device)
+        model = JointRevNM(tr["h"].shape[1], clamp).to(device)
+        opt = torch.optim.Adam(model.parameters(), lr=lr)
+        sched = (
+            None
+            if not lr_plateau
+            else torch.optim.lr_scheduler.ReduceLROnPlateau(
+                opt, factor=0.5, patience=lr_plateau, threshold=0.0
+            )
+        )
+        hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
+        best, best_epoch, best_state, stopped = math.inf, 0, None, "epochs"
+        n = len(tr["u"])
+        budget = None if time_budget is None else time_budget / len(joints)
+        bar = _Progress(epochs, f"train {joint}", progress)
+        for epoch in range(epochs):
+            model.train()
+            order = torch.randperm(n, generator=gen).to(device)
+            sy = sx = 0.0
+            batches = 0
+            for i in range(0, n, batch_size):
+                idx = order[i : i + batch_size]
+                loss_y, loss_x = _losses(model, tr, idx)
+                opt.zero_grad(set_to_none=True)
+                (loss_y + loss_x).backward()
+                opt.step()
+                sy += float(loss_y.detach())
+                sx += float(loss_x.detach())
+                batches += 1
+            model.eval()
+            vy, vx = _evaluate(model, va)
+            for k, v in zip(HISTORY_KEYS, (sy / batches, sx / batches, vy, vx), strict=True):
+                hist[k].append(v)
+            if sched is not None:
+                sched.step(vy + vx)
+            if vy + vx < best:
+                best, best_epoch = vy + vx, epoch
+                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            bar.update(f"val {vy + vx:.3e} best {best:.3e}@{best_epoch + 1}")
+            if epoch - best_epoch >= patience:
+                stopped = "patience"
+                break
+            if budget is not None and time.perf_counter() - t0 > budget:
+                stopped = "time"
+                break
+        bar.close()
+        assert best_state is not None
+        model.load_state_dict(best_state)
+        model.eval()
+        result.models[joint] = model
+        result.history[joint] = hist
+        result.best_epoch[joint] = best_epoch
+        result.stopped[joint] = stopped
+        result.seconds[joint] = time.perf_counter() - t0
+    return result
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+@torch.no_grad()
+def predict_dx(model: JointRevNM, ts: TrainingSet, split: str, joint: str) -> np.ndarray:
+    """(N, 3) the forward model's dx (eq 14) on ``split`` in physical units."""
+    d = _tensors(ts, split, joint, next(model.parameters()).device.type)
+    model.eval()
+    out = torch.stack(model(d["h"], d["x"][:, 1], d["x"][:, 2], d["u"]), dim=1)
+    return ts.normaliser.inverse(f"{joint}.dx", out.cpu().double().numpy())
+
+
+def one_period_changes(
+    model: JointRevNM, ts: TrainingSet, split: str, joint: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dx_hat, dx): predicted and actual one-period change of the joint angle, rad
+    (discrete form: dx1 itself; continuous: period * dx1, see :mod:`revnm_tools.metrics`)."""
+    dx_hat = predict_dx(model, ts, split, joint)[:, 0]
+    dx = ts.data[split][joint]["dx"][:, 0].astype(np.float64)
+    if ts.meta["form"] == "continuous":
+        return dx_hat * ts.period, dx * ts.period
+    return dx_hat, dx
+
+
+def evaluate_eta(
+    models: dict[str, JointRevNM], ts: TrainingSet, split: str = "test", min_change: float = 0.0
+) -> dict[str, EtaResult]:
+    """eta per joint on ``split`` (one-step forward prediction of the angle change)."""
+    return {
+        joint: prediction_accuracy(*one_period_changes(models[joint], ts, split, joint), min_change)
+        for joint in ts.joints
+    }
+
+
+# --------------------------------------------------------------------------- output
+
+
+def plot_losses(history: dict[str, dict[str, list[float]]], path: str | Path) -> None:
+    """LossX and LossY per epoch (train and validation, log scale), one panel per joint."""
+    fig, axes = plt.subplots(1, len(history), figsize=(5 * len(history), 3.5), squeeze=False)
+    for ax, (joint, h) in zip(axes[0], history.items(), strict=True):
+        epochs = np.arange(1, len(h["train_loss_y"]) + 1)
+        ax.semilogy(epochs, h["train_loss_y"], "C0-", label="LossY train")
+        ax.semilogy(epochs, h["val_loss_y"], "C0--", label="LossY validation")
+        ax.semilogy(epochs, h["train_loss_x"], "C1-", label="LossX train")
+        ax.semilogy(epochs, h["val_loss_x"], "C1--", label="LossX validation")
+        ax.set_title(joint)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("MSE (normalised)")
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def save_checkpoint(result: TrainResult, path: str | Path) -> None:
+    """Write the models and what is needed to use and trace them (module docstring)."""
+    payload = {
+        "version": CHECKPOINT_VERSION,
+        "joints": list(result.models),
+        "models": {
+            j: {"features": m.features, "clamp": m.clamp, "state_dict": m.state_dict()}
+            for j, m in result.models.items()
+        },
+        "config": asdict(result.config),
+        "history": result.history,
+        "best_epoch": result.best_epoch,
+        "stopped": result.stopped,
+        "seconds": result.seconds,
+        "meta": result.meta,
+        "normaliser": result.normaliser.to_dict() if result.normaliser is not None else None,
+        "content_hash": result.content_hash,
+    }
+    torch.save(payload, path)
+
+
+def load_checkpoint(path: str | Path, device: str = "cpu") -> TrainResult:
+    """The :class:`TrainResult` of a checkpoint (models in eval mode)."""
+    p = torch.load(path, map_location=device, weights_only=True)
+    if p.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(
+            f"{path}: checkpoint version {p.get('version')}, expected {CHECKPOINT_VERSION}"
+        )
+    models = {}
+    for j in p["joints"]:
+        m = JointRevNM(p["models"][j]["features"], p["models"][j]["clamp"])
+        m.load_state_dict(p["models"][j]["state_dict"])
+        models[j] = m.to(device).eval()
+    norm = Normaliser.from_dict(p["normaliser"]) if p["normaliser"] is not None else None
+    return TrainResult(
+        models,
+        p["history"],
+        p["best_epoch"],
+        p["stopped"],
+        p["seconds"],
+        TrainConfig(**p["config"]),
+        p["meta"],
+        norm,
+        p["content_hash"],
+    )
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Generate excitation data, build the training set, train, write checkpoint/PNG/JSON."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--machine", default=None, help="machine TOML (default: excavator-39t)")
+    ap.add_argument("--runs", type=int, default=2000)
+    ap.add_argument("--duration", type=float, default=18.0, help="s per run")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--form", choices=("continuous", "discrete"), default="discrete")
+    ap.add_argument("--own-lags", type=int, default=2)
+    ap.add_argument("--other-lags", type=int, default=0, help="-1: no other-joint states")
+    ap.add_argument("--pressures", choices=("none", "own", "all"), default="own")
+    ap.add_argument("--no-pump", action="store_true")
+    ap.add_argument("--command-lags", type=int, default=2)
+    ap.add_argument("--epochs", type=int, default=200)
+    ap.add_argument("--batch-size", type=int, default=512)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--patience", type=int, default=10)
+    ap.add_argument("--clamp", type=float, default=1.0)
+    ap.add_argument("--lr-plateau", type=int, default=3, help="0: constant learning rate")
+    ap.add_argument("--time-budget", type=float, default=None, help="s of training, all joints")
+    ap.add_argument("--quanta", type=float, default=4.0, help="eta: exclude |dx| < quanta*q")
+    ap.add_argument("--out", default="out/model", help="output prefix")
+    ap.add_argument("--quiet", action="store_true")
+    a = ap.parse_args(argv)
+
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    machine = load_machine(a.machine) if a.machine else load_machine()
+    params = PlantParams.from_machine(machine)
+    walls: dict[str, float] = {}
+
+    t0 = time.perf_counter()
+
+    def report(done: int) -> None:
+        if not a.quiet:
+            print(f"\rexcitation: {done}/{a.runs} runs", end="", file=sys.stderr)
+
+    runs = generate(params, a.runs, a.duration, a.seed, progress=report)
+    if not a.quiet:
+        print(file=sys.stderr)
+    walls["generate"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    state_set = StateSet(
+        own_lags=a.own_lags,
+        other_lags=None if a.other_lags < 0 else a.other_lags,
+        pressures=a.pressures,
+        pump=not a.no_pump,
+        command_lags=a.command_lags,
+    )
+    ts = build_training_set(
+        Recording.from_excitation(runs, machine.joint_names),
+        seed=a.seed,
+        form=a.form,
+        state_set=state_set,
+    )
+    walls["build_training_set"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    result = train(
+        ts,
+        seed=a.seed,
+        epochs=a.epochs,
+        batch_size=a.batch_size,
+        lr=a.lr,
+        patience=a.patience,
+        clamp=a.clamp,
+        progress=not a.quiet,
+        time_budget=a.time_budget,
+        lr_plateau=a.lr_plateau or None,
+    )
+    walls["train"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    quantum = machine.plant.sensors.angle_quantum
+    min_change = default_min_change(quantum, a.quanta)
+    etas = evaluate_eta(result.models, ts, "test", min_change)
+    walls["evaluate"] = time.perf_counter() - t0
+
+    save_checkpoint(result, out.with_suffix(".pt"))
+    plot_losses(result.history, out.with_suffix(".losses.png"))
+    plot_eta_histograms(etas, str(out.with_suffix(".eta.png")))
+    rep = {
+        "command": " ".join(sys.argv) if argv is None else " ".join(argv),
+        "machine": machine.name,
+        "runs": a.runs,
+        "duration": a.duration,
+        "simulated_hours": runs.simulated_hours,
+        "form": a.form,
+        "state_set": asdict(state_set),
+        "samples": {s: len(ts.data[s][ts.joints[0]]["u"]) for s in ts.data},
+        "content_hash": ts.content_hash,
+        "config": asdict(result.config),
+        "best_epoch": result.best_epoch,
+        "epochs_run": {j: len(h["train_loss_y"]) for j, h in result.history.items()},
+        "stopped": result.stopped,
+        "best_val_loss": {j: result.best_val_loss(j) for j in ts.joints},
+        "eta_test": {j: r.to_dict() for j, r in etas.items()},
+        "eta_test_by_threshold": {  # sensitivity to the small-|dx| exclusion
+            f"{q:g} quanta": {
+                j: {"eta": r.eta, "excluded": r.excluded}
+                for j, r in evaluate_eta(
+                    result.models, ts, "test", default_min_change(quantum, q)
+                ).items()
+            }
+            for q in (0.5, 1.0, 2.0, 4.0, 8.0)
+        },
+        "wall_seconds": walls,
+        "train_seconds_per_joint": result.seconds,
+        "threads": torch.get_num_threads(),
+    }
+    out.with_suffix(".json").write_text(json.dumps(rep, indent=2))
+    summary = ", ".join(f"{j} {r.eta:.4f} (excl {r.excluded})" for j, r in etas.items())
+    print(f"eta on test: {summary}; train {walls['train']:.0f} s; wrote {out}.pt/.json/.png")
