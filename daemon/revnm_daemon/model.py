@@ -29,24 +29,8 @@ import numpy as np
 import onnxruntime as ort
 
 from revnm.machine import MachineDescription
+from revnm.model_format import META_PREFIX, MODEL_FORMAT_VERSION, REQUIRED_METADATA
 
-MODEL_FORMAT_VERSION = 1
-"""The model format this daemon reads (``revnm.format_version``)."""
-META_PREFIX = "revnm."
-REQUIRED_METADATA = (
-    "format_version",
-    "machine",
-    "machine_digest",
-    "joints",
-    "inputs",
-    "layout",
-    "normalisation",
-    "clamp",
-    "training_hash",
-    "training",
-    "created",
-    "versions",
-)
 WARMUP_RUNS = 50
 
 

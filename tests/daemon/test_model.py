@@ -14,6 +14,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+import revnm.model_format as fmt
 from revnm.machine import MachineDescription, load_machine
 from revnm_daemon.model import (
     ModelError,
@@ -62,7 +63,7 @@ def model(model_file: Path, machine: MachineDescription) -> RevnmModel:
 
 def _edited(src: Path, dst: Path, **changes: object) -> Path:
     proto = onnx.load(src)
-    drop = {ex.META_PREFIX + k for k, v in changes.items() if v is None}
+    drop = {fmt.META_PREFIX + k for k, v in changes.items() if v is None}
     kept = [p for p in proto.metadata_props if p.key not in drop]
     del proto.metadata_props[:]
     proto.metadata_props.extend(kept)

@@ -13,6 +13,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+import revnm.model_format as fmt
 from revnm.machine import MachineDescription, load_machine
 from revnm_hil.plant import PlantParams
 from revnm_tools import export as ex
@@ -72,10 +73,10 @@ def test_metadata_carries_machine_layout_normalisation_and_versions(
 ) -> None:
     path, errors = exported
     props = {p.key: json.loads(p.value) for p in onnx.load(path).metadata_props}
-    for key in (*ex.REQUIRED_METADATA, "parity"):
-        assert ex.META_PREFIX + key in props, key
-    m = {k[len(ex.META_PREFIX) :]: v for k, v in props.items()}
-    assert m["format_version"] == ex.MODEL_FORMAT_VERSION
+    for key in (*fmt.REQUIRED_METADATA, "parity"):
+        assert fmt.META_PREFIX + key in props, key
+    m = {k[len(fmt.META_PREFIX) :]: v for k, v in props.items()}
+    assert m["format_version"] == fmt.MODEL_FORMAT_VERSION
     assert m["machine"] == machine.name and m["machine_digest"] == machine.digest
     assert m["joints"] == list(machine.joint_names)
     assert m["inputs"]["boom"] == list(training_set.feature_names("boom"))

@@ -82,29 +82,14 @@ import torch
 from onnx import TensorProto, helper, numpy_helper
 
 from revnm.machine import MachineDescription, load_machine
+from revnm.model_format import META_PREFIX, MODEL_FORMAT_VERSION
 from revnm_tools.dataset import Normaliser, TrainingSet
 from revnm_tools.revnm_model import HIDDEN, JointRevNM
 
-MODEL_FORMAT_VERSION = 1
 OPSET = 17
 IR_VERSION = 8
 PARITY_TOLERANCE = 1e-5
 """Max abs error torch vs onnxruntime, normalised units (issue 5)."""
-META_PREFIX = "revnm."
-REQUIRED_METADATA = (
-    "format_version",
-    "machine",
-    "machine_digest",
-    "joints",
-    "inputs",
-    "layout",
-    "normalisation",
-    "clamp",
-    "training_hash",
-    "training",
-    "created",
-    "versions",
-)
 
 
 @dataclass(frozen=True)
