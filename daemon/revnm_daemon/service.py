@@ -20,7 +20,7 @@ import secrets
 import signal
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +54,6 @@ class DaemonSettings:
     telemetry: Path | None = None
     epoch: int | None = None  #: this run's epoch; random when None
     status_interval: float = 1.0  #: s between STATUS= updates and stats log lines
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class DaemonService(asyncio.DatagramProtocol):
@@ -83,6 +82,7 @@ class DaemonService(asyncio.DatagramProtocol):
         self._timer_at: float | None = None
         self._stopped = asyncio.Event()
         self._columns: tuple[str, ...] = ()
+        self._column_set: frozenset[str] = frozenset()
         self._last_pet = 0.0
         self._pet_every = (self.notifier.watchdog_interval or 0.0) / 4
 
@@ -97,6 +97,7 @@ class DaemonService(asyncio.DatagramProtocol):
         )
         bound = self.transport.get_extra_info("sockname")[:2]
         self._columns = self._telemetry_columns()
+        self._column_set = frozenset(self._columns)
         if self.settings.telemetry is not None:
             self.telemetry = TelemetryWriter(self.settings.telemetry, self._columns)
         for tr in self.control.handle(Ready()):
@@ -309,7 +310,8 @@ class DaemonService(asyncio.DatagramProtocol):
             for j, pressures in state.p.items():
                 rec[f"p_cap.{j}"], rec[f"p_rod.{j}"] = pressures.cap, pressures.rod
         rec["tick_us"] = round(self.last_tick_us, 1)
-        unknown = rec.keys() - set(self._columns)
-        if unknown:  # a component the column list did not foresee: count, never drop silently
+        if (
+            not rec.keys() <= self._column_set
+        ):  # a component the column list did not foresee: count, never drop silently
             self.counters["telemetry_unknown_columns"] += 1
         self.telemetry.write([rec.get(c) for c in self._columns])

@@ -215,8 +215,12 @@ class PDController:
     ) -> ControlOutput:
         """Real-time path."""
         parts = self._pd(reference, measurement)
-        u = parts["proportional"] + parts["derivative"] + parts["feedforward"]
-        return ControlOutput(u, parts)
+        v = parts["proportional"] + parts["derivative"] + parts["feedforward"]
+        return ControlOutput(self._output(v, parts), parts)
+
+    def _output(self, v: FloatArray, parts: dict[str, FloatArray]) -> FloatArray:
+        """The command from the PD sum ``v`` (subclasses shape it, adding their parts)."""
+        return v
 
 
 def smooth_dead_zone_inverse(
@@ -324,20 +328,11 @@ class DeadZoneCompensatedPD(PDController):
             params or DeadZoneParams.from_machine(machine),
         )
 
-    def update(
-        self,
-        reference: Reference,
-        measurement: Measurement,
-        dt: float,
-        *,
-        hold_integrators: bool = False,
-    ) -> ControlOutput:
-        """Real-time path."""
-        parts = self._pd(reference, measurement)
-        v = parts["proportional"] + parts["derivative"] + parts["feedforward"]
+    def _output(self, v: FloatArray, parts: dict[str, FloatArray]) -> FloatArray:
+        """The smooth dead-zone inverse of the PD sum. Real-time path."""
         u = smooth_dead_zone_inverse(v, self._d_left, self._d_right, self._half, self._eps)
         parts["compensation"] = u - v
-        return ControlOutput(u, parts)
+        return u
 
 
 # --- configuration ---------------------------------------------------------------------------
