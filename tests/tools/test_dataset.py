@@ -7,6 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from revnm.control.estimation import Measurement
+from revnm.control.features import FeatureHistory
 from revnm.machine import load_machine
 from revnm_hil.plant import PlantParams
 from revnm_tools.dataset import (
@@ -44,8 +46,10 @@ def test_from_excitation_gives_finite_features_of_documented_shapes(
     assert r.period == pytest.approx(DT)
     ts = training_set
     assert ts.joints == ("boom", "arm")
-    # 4 train, 1 validation, 1 test run; 160 samples minus 5 trimmed at each end
-    per_run = 160 - 2 * Preprocessing().edge
+    # 4 train, 1 validation, 1 test run; 160 samples minus a full estimator window at the
+    # start (6 samples before the first kept one) and 5 trimmed at the end
+    pre = Preprocessing()
+    per_run = 160 - (pre.estimator_window - 1) - pre.edge
     names = ts.feature_names("boom")
     # own x1..x3 at k, k-1, k-2; arm x1..x3 at k; own p_cap, p_rod; pump (2); u[k-1], u[k-2]
     assert len(names) == 9 + 3 + 2 + 2 + 2
@@ -60,10 +64,58 @@ def test_from_excitation_gives_finite_features_of_documented_shapes(
             assert d["run"].shape == (n,)
             for a in d.values():
                 assert np.all(np.isfinite(a))
-    # the own current states in h are x; continuous targets: dx1 is x2
+    # the own current states in h are x; x1 is the raw angle
     d = ts.data["train"]["arm"]
     np.testing.assert_array_equal(d["h"][:, :3], d["x"])
-    np.testing.assert_array_equal(d["dx"][:, :2], d["x"][:, 1:])
+    run = d["run"] == d["run"][0]
+    rec = recordings[int(ts.meta["runs"][int(d["run"][0])].split("/")[1])]
+    np.testing.assert_allclose(d["x"][run, 0], rec.q[6 : 6 + run.sum(), 1], atol=1e-6)
+
+
+def test_inputs_are_causal_and_built_as_the_controller_builds_them(
+    recordings: list[Recording],
+) -> None:
+    """Changing the future of a run changes no input of the past (h and x), only targets;
+    and h equals what the online FeatureHistory gathers tick by tick."""
+    rec = recordings[0]
+    cut = 100
+    future = Recording(
+        t=rec.t,
+        q=np.concatenate([rec.q[:cut], rec.q[cut:] + 0.05]),
+        u_applied=rec.u_applied,
+        pressures=np.concatenate([rec.pressures[:cut], rec.pressures[cut:] * 1.5]),
+        supply_pressure=rec.supply_pressure,
+        displacement=rec.displacement,
+        name=rec.name,
+    )
+    a = preprocess(rec)
+    b = preprocess(future)
+    np.testing.assert_array_equal(a.channels()[:cut], b.channels()[:cut])
+    assert not np.allclose(a.xf[cut - 5 : cut], b.xf[cut - 5 : cut])  # targets look ahead
+    # online: one measurement per sample, the cab reporting the command of the period before
+    state_set = StateSet()
+    layouts = [state_set.layout(rec.joints, j) for j in range(2)]
+    history = FeatureHistory(layouts, period=DT)
+    channels = a.channels()
+    for k in range(len(rec)):
+        history.push(
+            Measurement(
+                t=float(rec.t[k]),
+                q=rec.q[k],
+                qd=np.zeros(2),
+                qdd=np.zeros(2),
+                u_applied=rec.u_applied[k - 1] if k else np.zeros(2),
+                pressures=rec.pressures[k],
+                supply_pressure=float(rec.supply_pressure[k]),
+                displacement=float(rec.displacement[k]),
+            )
+        )
+        assert history.ready == (k >= 6)
+        if history.ready:
+            for j in range(2):
+                np.testing.assert_allclose(
+                    history.gather(j), layouts[j].gather(channels, k), rtol=1e-12, atol=1e-12
+                )
 
 
 def _smooth(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -88,7 +140,7 @@ def test_filtering_removes_sensor_noise_from_the_derivatives() -> None:
     for cutoff in (None, 6.0, 3.0):
         p = preprocess(rec, Preprocessing(cutoff_hz=cutoff))
         err[cutoff] = [
-            np.sqrt(np.mean((p.x[inner, 0, n] - true[inner]) ** 2))
+            np.sqrt(np.mean((p.xf[inner, 0, n] - true[inner]) ** 2))
             for n, true in ((1, qd), (2, qdd))
         ]
     # the default (6 Hz, chosen for the plant's hydraulic modes) takes off the top of the band
@@ -100,30 +152,34 @@ def test_filtering_removes_sensor_noise_from_the_derivatives() -> None:
     assert err[3.0][1] < 0.04 * np.sqrt(np.mean(qdd**2))
     # zero phase: the filtered angle's error does not lag the motion (no qd component)
     p = preprocess(rec, Preprocessing())
-    e = p.x[inner, 0, 0] - q[inner]
+    e = p.xf[inner, 0, 0] - q[inner]
     assert abs(np.dot(e, qd[inner]) / np.dot(qd[inner], qd[inner])) < 1e-3  # s, << 0.05
 
 
 def test_discrete_targets_are_one_period_differences(recordings: list[Recording]) -> None:
     pre = Preprocessing(cutoff_hz=None)
     ts = build_training_set(recordings, seed=1, form="discrete", preprocessing=pre)
-    edge = pre.edge
+    edge, first = pre.edge, pre.estimator_window - 1
     for split in ("train", "test"):
         for j, joint in enumerate(ts.joints):
             d = ts.data[split][joint]
             for r in np.unique(d["run"]):
                 rec = recordings[int(ts.meta["runs"][r].split("/")[1])]
                 rows = d["run"] == r
-                k = np.arange(edge, len(rec) - edge)  # the samples kept of this run
+                k = np.arange(first, len(rec) - edge)  # the samples kept of this run
                 np.testing.assert_allclose(d["x"][rows, 0], rec.q[k, j], atol=1e-6)
                 np.testing.assert_allclose(
                     d["dx"][rows, 0], rec.q[k + 1, j] - rec.q[k, j], atol=1e-6
                 )
-    # with the filter on, dx is still x(k+1) - x(k) of the filtered states
+    # with the filter on, dx is xf(k+1) - xf(k) of the zero-phase states, not of the inputs
     ts = build_training_set(recordings, seed=1, form="discrete")
     d = ts.data["train"]["boom"]
-    rows = d["run"] == d["run"][0]
-    np.testing.assert_allclose(d["dx"][rows][:-1], np.diff(d["x"][rows], axis=0), atol=1e-5)
+    r = int(d["run"][0])
+    rows = d["run"] == r
+    p = preprocess(recordings[int(ts.meta["runs"][r].split("/")[1])])
+    k = np.arange(first, first + rows.sum())
+    np.testing.assert_allclose(d["dx"][rows], p.xf[k + 1, 0] - p.xf[k, 0], atol=1e-5)
+    assert not np.allclose(d["dx"][rows][:-1, 1], np.diff(d["x"][rows][:, 1]), atol=1e-3)
 
 
 def test_normaliser_round_trip_and_train_ranges(training_set: TrainingSet) -> None:
@@ -219,21 +275,24 @@ def test_from_telemetry_splits_at_epoch_seq_and_time_gaps_and_states(tmp_path: P
     lines = [",".join(cols)] + [",".join(str(r[c]) for c in cols) for r in rows]
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
+    # u_applied of row k is the cab's report in row k+1: each segment loses its last row
     segs = Recording.from_telemetry(path)
-    assert [len(s) for s in segs] == [30, 19, 9, 20, 10]
+    assert [len(s) for s in segs] == [29, 18, 8, 19, 9]
     assert all(s.joints == joints for s in segs)
     assert segs[0].name == "telemetry.csv/epoch1/seq0" and segs[3].name.endswith("epoch2/seq0")
     s = segs[1]
-    np.testing.assert_allclose(s.t, np.arange(31, 50) * DT)
-    np.testing.assert_allclose(s.q[:, 1], 0.1 + 0.001 * np.arange(31, 50))
-    np.testing.assert_allclose(s.u_applied[:, 1], 0.02 * np.arange(31, 50))
-    assert s.pressures.shape == (19, 2, 2)
+    np.testing.assert_allclose(s.t, np.arange(31, 49) * DT)
+    np.testing.assert_allclose(s.q[:, 1], 0.1 + 0.001 * np.arange(31, 49))
+    np.testing.assert_allclose(s.u_applied[:, 1], 0.02 * np.arange(32, 50))
+    assert s.pressures.shape == (18, 2, 2)
     np.testing.assert_allclose(s.pressures[0, 0], [1.0e7 + 31, 5.0e6 - 31])
-    np.testing.assert_allclose(s.supply_pressure, 2.0e7 + np.arange(31, 50))
+    np.testing.assert_allclose(s.supply_pressure, 2.0e7 + np.arange(31, 49))
     assert s.period == pytest.approx(DT)
-    # the command column is selectable; a strict state filter drops the holding rows
-    assert np.all(Recording.from_telemetry(path, command="u")[0].u_applied == -1.0)
-    assert len(Recording.from_telemetry(path, states=("running",))[0]) == 27
+    # the command column is selectable (the daemon's own answer: no shift); a strict state
+    # filter drops the holding rows
+    sent = Recording.from_telemetry(path, command="u")
+    assert np.all(sent[0].u_applied == -1.0) and len(sent[0]) == 30
+    assert len(Recording.from_telemetry(path, states=("running",))[0]) == 26
 
 
 def test_hash_changes_with_the_data_and_npz_round_trips(

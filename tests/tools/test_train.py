@@ -123,10 +123,13 @@ def test_eta_of_trained_model_is_sane_and_uses_the_angle_change(result, training
     for joint, r in etas.items():
         assert 0.0 <= r.eta <= 1.0 and r.used > 0
         dx_hat, dx = one_period_changes(result.models[joint], training_set, "test", joint)
+        # the change of the zero-phase filtered angle: the raw angle's change minus its noise
+        # and 1.75e-4 rad quanta (about 12 % RMS of the change on these short runs)
         x1 = training_set.data["test"][joint]["x"][:, 0]
         run = training_set.data["test"][joint]["run"]
         same = run[1:] == run[:-1]
-        np.testing.assert_allclose(dx[:-1][same], (x1[1:] - x1[:-1])[same], atol=1e-5)
+        raw = (x1[1:] - x1[:-1])[same]
+        assert np.sqrt(np.mean((dx[:-1][same] - raw) ** 2)) < 0.25 * np.sqrt(np.mean(raw**2))
         assert np.isfinite(dx_hat).all()
 
 

@@ -11,27 +11,39 @@ Pipeline
 1. :class:`Recording`: one continuous run (``t``, ``q``, ``u_applied``, optional pressures,
    supply pressure, pump displacement), from :meth:`Recording.from_excitation` or
    :meth:`Recording.from_telemetry`.
-2. :func:`preprocess`: zero-phase low-pass of the sensor noise (Butterworth, ``filtfilt``),
-   then the states x1 = q, x2 = qd, x3 = qdd and their derivatives by central differences.
-3. :func:`build_training_set`: per joint, the state set h (:class:`StateSet`), the command u,
-   the joint's own states x = (x1, x2, x3) and the targets dx; split by run into
+2. :func:`preprocess`: two views of every run. The *inputs* (the state set h and the states
+   x = (x1, x2, x3) of eq 14) are what the controller can know at sample k: the raw angle,
+   the causal Savitzky-Golay rate and acceleration the daemon computes
+   (:func:`revnm.control.features.causal_derivatives`), raw pressures and pump channels. The
+   *targets* are the best offline estimate of what really happened: a zero-phase low-pass of
+   the sensor noise (Butterworth, ``filtfilt``) and central differences.
+3. :func:`build_training_set`: per joint, the state set h (:class:`StateSet`, gathered by the
+   core's :class:`revnm.control.features.FeatureLayout`, the code the controller runs), the
+   command u, the joint's own states x = (x1, x2, x3) and the targets dx; split by run into
    train / validation / test (deterministic from a seed, never inside a run); a
    :class:`Normaliser` fitted on the train split only; a content hash.
 4. :meth:`TrainingSet.save_npz` / :meth:`TrainingSet.load_npz`.
 
 Sample alignment: row k pairs the state at sample k (h_k, x_k) with the command u_k that is
-in force from sample k on (excitation: the command held over the period after sample k;
-telemetry: ``u_applied``, the command the cab applies at sample k) and with the target at k.
+in force over the period after sample k (excitation: the command held over that period;
+telemetry: the cab's ``u_applied`` reported in the *next* state, see
+:meth:`Recording.from_telemetry`) and with the target at k.
 
-Targets (``form``):
-  * ``"continuous"``: dx = (dx1/dt, dx2/dt, dx3/dt) = (qd, qdd, qddd) at sample k, the time
-    derivatives of eq 14 (units rad/s, rad/s^2, rad/s^3).
-  * ``"discrete"``: dx = x[k+1] - x[k], one-period differences (rad, rad/s, rad/s^2 per
+Why inputs and targets differ: a zero-phase filter and a central difference at sample k use
+samples k+1, k+2, ...; as inputs they would give the model a look at the very change it is
+asked to predict (the first version did, and its eta of 0.98 was partly that look), and the
+controller could never reproduce them on line. Targets may look ahead: they are what the
+prediction is judged against.
+
+Targets (``form``), from the zero-phase states xf = (qf, qdf, qddf):
+  * ``"continuous"``: dx = (qdf, qddf, qdddf) at sample k, the time derivatives of eq 14
+    (units rad/s, rad/s^2, rad/s^3).
+  * ``"discrete"``: dx = xf[k+1] - xf[k], one-period differences (rad, rad/s, rad/s^2 per
     period): eq 14 integrated over one sampling period; ``TrainingSet.period`` converts.
     The last sample of a run has no successor and is dropped.
-x1 is the *filtered* angle in both forms (with ``cutoff_hz=None`` no filter: x1 = q exactly).
+With ``cutoff_hz=None`` the targets are not filtered (xf[:, 0] = q exactly).
 
-Filter cut-off (default 6 Hz, 4th-order Butterworth run forwards and backwards, so zero
+Target filter cut-off (default 6 Hz, 4th-order Butterworth run forwards and backwards, so zero
 phase and an effective 8th-order magnitude): at 20 Hz sampling the Nyquist frequency is
 10 Hz, so of the plant's 2-30 Hz hydraulic modes only the 2-10 Hz part is seen at all (the
 rest aliases into the band). The valve excitation is 0.05-1.2 Hz (excitation.py), but the
@@ -94,6 +106,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy import signal
 
+from revnm.control.features import ChannelSeries, FeatureLayout, causal_derivatives
 from revnm_tools.excitation import ExcitationRuns
 
 JOINTS = ("boom", "arm")
@@ -102,7 +115,8 @@ SPLITS = ("train", "validation", "test")
 DEFAULT_STATES = ("running", "armed_holding")
 """Telemetry supervisor states whose rows are kept (the cab applies commands in them)."""
 MAX_GAP_PERIODS = 1.5
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: inputs causal (h, x), targets zero-phase; 1 had zero-phase inputs."""
 
 Form = Literal["continuous", "discrete"]
 
@@ -187,6 +201,13 @@ class Recording:
         ``joints`` defaults to the ``q.<joint>`` columns in header order; ``command`` is the
         per-joint command column (``u_applied``: what the cab applied; ``u``: what the daemon
         sent); ``period`` defaults to the median positive step of t within an epoch.
+
+        Alignment: a recording's ``u_applied[k]`` is the command in force over the period
+        after sample k. The cab's ``u_applied`` in state k is what it applies *at* sample k,
+        the answer to state k-1, so with ``command="u_applied"`` row k takes the value
+        reported in row k+1 and each segment's last row (no successor) is dropped. The
+        daemon's ``u`` of row k is its answer to state k and needs no shift, but it is what
+        was asked for, not what the cab did (a hold, the cab's limits).
         """
         path = Path(path)
         with open(path, encoding="utf-8") as f:
@@ -272,13 +293,14 @@ class Recording:
         for k in range(1, n + 1):
             if k < n and joined[k - 1]:
                 continue
-            if valid[start]:
-                s = slice(start, k)
+            shift = 1 if command == "u_applied" else 0
+            if valid[start] and k - shift > start:
+                s = slice(start, k - shift)
                 out.append(
                     cls(
                         t=t[s].copy(),
                         q=q[s].copy(),
-                        u_applied=u[s].copy(),
+                        u_applied=u[start + shift : k].copy(),
                         pressures=None if pressures is None else pressures[s].copy(),
                         supply_pressure=None if supply is None else supply[s].copy(),
                         displacement=None if disp is None else disp[s].copy(),
@@ -297,23 +319,31 @@ class Recording:
 class Preprocessing:
     """Offline filtering and differentiation (defaults and their reasons: module docstring)."""
 
-    cutoff_hz: float | None = 6.0  #: Butterworth cut-off; None: no filtering
+    cutoff_hz: float | None = 6.0  #: Butterworth cut-off of the targets; None: no filtering
     order: int = 4  #: Butterworth order (doubled in magnitude by filtfilt)
-    filter_pressures: bool = True  #: also low-pass pressures and pump channels
     edge: int = 5  #: samples trimmed at both ends of every run
+    estimator_window: int = 7  #: causal Savitzky-Golay window of the inputs x2, x3, samples
+    estimator_degree: int = 2  #: its polynomial degree (the daemon's defaults)
 
 
 @dataclass(frozen=True)
 class Processed:
-    """A recording after :func:`preprocess`: states and continuous-time derivatives."""
+    """A recording after :func:`preprocess`: causal inputs and zero-phase targets."""
 
-    x: np.ndarray  #: (T, J, 3) x1 = q (filtered), x2 = qd, x3 = qdd
-    xdot: np.ndarray  #: (T, J, 3) qd, qdd, qddd
-    u: np.ndarray  #: (T, J)
-    pressures: np.ndarray | None  #: (T, J, 2)
-    supply_pressure: np.ndarray | None
-    displacement: np.ndarray | None
+    x: np.ndarray  #: (T, J, 3) inputs: x1 = q (raw), x2, x3 causal estimates
+    xf: np.ndarray  #: (T, J, 3) targets: q, qd, qdd zero-phase filtered
+    xfdot: np.ndarray  #: (T, J, 3) targets: qd, qdd, qddd zero-phase filtered
+    u: np.ndarray  #: (T, J) command in force over the period after each sample
+    pressures: np.ndarray | None  #: (T, J, 2) raw
+    supply_pressure: np.ndarray | None  #: raw
+    displacement: np.ndarray | None  #: raw
     period: float
+
+    def channels(self) -> np.ndarray:
+        """The channel matrix of the causal inputs (see ``ChannelSeries``)."""
+        return ChannelSeries(
+            self.x, self.u, self.pressures, self.supply_pressure, self.displacement
+        ).matrix()
 
 
 def lowpass(y: np.ndarray, period: float, cutoff_hz: float | None, order: int = 4) -> np.ndarray:
@@ -333,28 +363,29 @@ def min_length(pre: Preprocessing) -> int:
 
 
 def preprocess(rec: Recording, pre: Preprocessing = Preprocessing()) -> Processed:
-    """Filter the sensor channels and differentiate q three times (central differences)."""
+    """Causal inputs (raw q, the daemon's Savitzky-Golay estimates, raw pressures and pump)
+    and zero-phase targets (filtered q differentiated three times by central differences)."""
     if len(rec) < min_length(pre):
         raise ValueError(f"{rec.name}: {len(rec)} samples, need at least {min_length(pre)}")
     dt = rec.period
-    q = lowpass(rec.q, dt, pre.cutoff_hz, pre.order)
+    q_raw = np.asarray(rec.q, dtype=np.float64)
+    rate, accel = causal_derivatives(q_raw, dt, pre.estimator_window, pre.estimator_degree)
+    q = lowpass(q_raw, dt, pre.cutoff_hz, pre.order)
     qd = np.gradient(q, dt, axis=0)
     qdd = np.gradient(qd, dt, axis=0)
     qddd = np.gradient(qdd, dt, axis=0)
 
-    def channel(y: np.ndarray | None) -> np.ndarray | None:
-        if y is None:
-            return None
-        cut = pre.cutoff_hz if pre.filter_pressures else None
-        return lowpass(y, dt, cut, pre.order)
+    def raw(y: np.ndarray | None) -> np.ndarray | None:
+        return None if y is None else np.asarray(y, dtype=np.float64)
 
     return Processed(
-        x=np.stack([q, qd, qdd], axis=-1),
-        xdot=np.stack([qd, qdd, qddd], axis=-1),
+        x=np.stack([q_raw, rate, accel], axis=-1),
+        xf=np.stack([q, qd, qdd], axis=-1),
+        xfdot=np.stack([qd, qdd, qddd], axis=-1),
         u=np.asarray(rec.u_applied, dtype=np.float64),
-        pressures=channel(rec.pressures),
-        supply_pressure=channel(rec.supply_pressure),
-        displacement=channel(rec.displacement),
+        pressures=raw(rec.pressures),
+        supply_pressure=raw(rec.supply_pressure),
+        displacement=raw(rec.displacement),
         period=dt,
     )
 
@@ -374,7 +405,9 @@ class StateSet:
       * ``pump``: supply pressure and displacement at k;
       * past commands of joint j at k-1, ..., k-``command_lags`` (``u_k`` itself is the model
         input u, never part of h); ``other_commands`` adds the other joints' commands at
-        k, ..., k-``command_lags``.
+        k-1, ..., k-``command_lags`` (their u_k is decided in the same tick: unknown).
+    The column names follow :mod:`revnm.control.features`, which also gathers them, offline
+    here and on line in the controller.
     The paper's Δt is not included: the sampling period is constant.
     Default: two past periods of the own states (the valve/pump lag spans about 0.1 s), the
     other joint's current states (coupling through the linkage and the shared pump), own
@@ -415,36 +448,12 @@ class StateSet:
         out += lagged(f"{me}.u", range(1, self.command_lags + 1))
         if self.other_commands:
             for o in others:
-                out += lagged(f"{o}.u", range(self.command_lags + 1))
+                out += lagged(f"{o}.u", range(1, self.command_lags + 1))
         return tuple(out)
 
-    def features(self, p: Processed, j: int, k: np.ndarray) -> np.ndarray:
-        """(len(k), F) h of joint ``j`` at sample indices ``k`` (all >= ``max_lag``)."""
-        n_joints = p.x.shape[1]
-        others = [i for i in range(n_joints) if i != j]
-        cols: list[np.ndarray] = []
-        for d in range(self.own_lags + 1):
-            cols.append(p.x[k - d, j, :])
-        if self.other_lags is not None:
-            for o in others:
-                for d in range(self.other_lags + 1):
-                    cols.append(p.x[k - d, o, :])
-        if self.pressures != "none":
-            if p.pressures is None:
-                raise ValueError("state set uses pressures, the recording has none")
-            for o in [j] if self.pressures == "own" else range(n_joints):
-                cols.append(p.pressures[k, o, :])
-        if self.pump:
-            if p.supply_pressure is None or p.displacement is None:
-                raise ValueError("state set uses the pump, the recording has no pump channels")
-            cols.append(np.stack([p.supply_pressure[k], p.displacement[k]], axis=-1))
-        for d in range(1, self.command_lags + 1):
-            cols.append(p.u[k - d, j][:, None])
-        if self.other_commands:
-            for o in others:
-                for d in range(self.command_lags + 1):
-                    cols.append(p.u[k - d, o][:, None])
-        return np.concatenate(cols, axis=1)
+    def layout(self, joints: tuple[str, ...], j: int) -> FeatureLayout:
+        """The core's parsed layout of h for joint index ``j`` (what the controller gathers)."""
+        return FeatureLayout.parse(self.names(joints, j), joints)
 
     def usable(self, rec: Recording) -> bool:
         """Whether ``rec`` carries the channels this state set needs."""
@@ -460,8 +469,12 @@ class StateSet:
 class Normaliser:
     """Min-max scaling to [0, 1] per column, fitted on the train split only.
 
-    ``ranges[name] = (lo, hi)`` arrays; a constant column (hi == lo) is scaled by 1 (it maps
-    to 0). Data outside the train range map outside [0, 1], deliberately (no clipping).
+    ``ranges[name] = (lo, hi)`` arrays: lo maps to 0, hi to 1; a constant column (hi == lo)
+    is scaled by 1 (it maps to 0). Data outside the train range map outside [0, 1],
+    deliberately (no clipping). A *reversed* range (lo > hi, :meth:`reversed`) maps the
+    largest value to 0: the command of a joint whose valve lowers the angle, so that the
+    model's input gain exp(S) > 0 of eq 14 has the physical sign (see
+    :func:`build_training_set`). ``to_dict`` writes lo as ``min`` and hi as ``max``.
     """
 
     ranges: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
@@ -474,10 +487,15 @@ class Normaliser:
             ranges[name] = (a2.min(axis=0), a2.max(axis=0))
         return cls(ranges)
 
+    def reversed(self, name: str) -> None:
+        """Swap the range of ``name``: its largest value maps to 0 and its smallest to 1."""
+        lo, hi = self.ranges[name]
+        self.ranges[name] = (hi, lo)
+
     def _scale(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self.ranges[name]
         span = hi - lo
-        return lo, np.where(span > 0, span, 1.0)
+        return lo, np.where(span != 0, span, 1.0)
 
     def transform(self, name: str, a: np.ndarray) -> np.ndarray:
         lo, span = self._scale(name)
@@ -525,7 +543,10 @@ def split_runs(
     }
 
 
-ARRAYS = ("h", "u", "x", "dx", "run")
+ARRAYS = ("h", "u", "x", "dx", "run", "k")
+"""Per row: state set, command, states, targets; the unit (run or block) index into
+``meta["runs"]`` and the sample index k inside that recording (for evaluations that look
+the sample up in the source, e.g. the emulator's noise-free angle)."""
 """Per split and joint: h (N, F), u (N,), x (N, 3) own states, dx (N, 3) targets, run (N,)."""
 NORMALISED = ("h", "u", "x", "dx")
 
@@ -621,6 +642,7 @@ def build_training_set(
     preprocessing: Preprocessing = Preprocessing(),
     fractions: tuple[float, float, float] = (0.8, 0.1, 0.1),
     block_seconds: float | None = None,
+    directions: dict[str, float] | None = None,
 ) -> TrainingSet:
     """Preprocess every recording, build h, u, x, dx per joint and split by run.
 
@@ -629,17 +651,26 @@ def build_training_set(
     no row of one block uses a sample of the previous block (discrete targets use the next
     sample, which is why it is +1). Recordings too short or lacking a channel the state set
     needs are skipped and listed in ``meta["skipped"]``.
+
+    ``directions`` (joint -> +1 or -1, :func:`revnm.control.joint_directions` of the machine
+    description): the sign of dq/du. Eq 14's input gain exp(S) is positive, so for a joint
+    whose valve command lowers the angle (the excavator's arm: extending its cylinder folds
+    it in) the command's normalisation is reversed; without it the model cannot represent
+    the joint's input gain at all. None: every joint +1.
     """
     if form not in ("continuous", "discrete"):
         raise ValueError(f"form must be 'continuous' or 'discrete', got {form!r}")
     if not recordings:
         raise ValueError("no recordings")
     joints = recordings[0].joints
+    layouts = [state_set.layout(joints, j) for j in range(len(joints))]
     lag, edge = state_set.max_lag, preprocessing.edge
-    first = max(lag, edge)
+    # the causal estimates need a full window, as the controller waits for one (FeatureHistory)
+    first = max(lag, edge, preprocessing.estimator_window - 1)
     tail = 1 if form == "discrete" else 0
     need = max(min_length(preprocessing), first + edge + tail + 1)
-    units: list[tuple[str, Processed, np.ndarray]] = []  # (name, processed, samples of unit)
+    units: list[tuple[str, Processed, np.ndarray, np.ndarray]] = []
+    # (name, processed, channel matrix, samples of the unit)
     skipped: list[str] = []
     periods = []
     for rec in recordings:
@@ -649,13 +680,14 @@ def build_training_set(
             skipped.append(rec.name)
             continue
         p = preprocess(rec, preprocessing)
+        channels = p.channels()
         periods.append(p.period)
         last = len(rec) - 1 - max(edge, tail)
         block = None if block_seconds is None else max(1, round(block_seconds / p.period))
         ks = _samples(p, first, last, block, lag + 1)
         for b in np.unique(ks[:, 1]):
             name = rec.name if block is None else f"{rec.name}/block{int(b)}"
-            units.append((name, p, ks[ks[:, 1] == b, 0]))
+            units.append((name, p, channels, ks[ks[:, 1] == b, 0]))
     if len(units) < 3:
         raise ValueError(f"{len(units)} usable runs (skipped {len(skipped)}), need at least 3")
     period = float(np.median(periods))
@@ -668,22 +700,29 @@ def build_training_set(
         for j, joint in enumerate(joints):
             parts: dict[str, list[np.ndarray]] = {n: [] for n in ARRAYS}
             for r in idx:
-                _, p, k = units[r]
-                parts["h"].append(state_set.features(p, j, k))
+                _, p, channels, k = units[r]
+                parts["h"].append(layouts[j].gather(channels, k))
                 parts["u"].append(p.u[k, j])
                 parts["x"].append(p.x[k, j, :])
                 if form == "continuous":
-                    parts["dx"].append(p.xdot[k, j, :])
+                    parts["dx"].append(p.xfdot[k, j, :])
                 else:
-                    parts["dx"].append(p.x[k + 1, j, :] - p.x[k, j, :])
+                    parts["dx"].append(p.xf[k + 1, j, :] - p.xf[k, j, :])
                 parts["run"].append(np.full(len(k), r, dtype=np.int32))
+                parts["k"].append(k.astype(np.int32))
             data[split][joint] = {
-                n: np.concatenate(v).astype(np.int32 if n == "run" else np.float32)
+                n: np.concatenate(v).astype(np.int32 if n in ("run", "k") else np.float32)
                 for n, v in parts.items()
             }
     normaliser = Normaliser.fit(
         {f"{j}.{n}": data["train"][j][n] for j in joints for n in NORMALISED}
     )
+    signs = {j: float((directions or {}).get(j, 1.0)) for j in joints}
+    for j, sign in signs.items():
+        if sign not in (1.0, -1.0):
+            raise ValueError(f"direction of {j} must be +1 or -1, got {sign}")
+        if sign < 0:
+            normaliser.reversed(f"{j}.u")
     meta = {
         "version": FORMAT_VERSION,
         "joints": list(joints),
@@ -693,6 +732,7 @@ def build_training_set(
         "state_set": asdict(state_set),
         "preprocessing": asdict(preprocessing),
         "block_seconds": block_seconds,
+        "directions": signs,
         "feature_names": {j: list(state_set.names(joints, i)) for i, j in enumerate(joints)},
         "runs": [u[0] for u in units],
         "splits": {s: idx.tolist() for s, idx in assignment.items()},

@@ -37,7 +37,7 @@ import numpy as np
 from revnm.config import Section
 from revnm.protocol.messages import StateMessage
 
-__all__ = ["DerivativeEstimator", "Measurement", "MeasurementFilter"]
+__all__ = ["DerivativeEstimator", "Measurement", "MeasurementFilter", "uniform_weights"]
 
 FloatArray = np.ndarray
 
@@ -84,6 +84,13 @@ def _weights(offsets: FloatArray, degree: int) -> FloatArray:
     return out
 
 
+def uniform_weights(samples: int, period: float, degree: int) -> FloatArray:
+    """(2, samples) weights of the fit through ``samples`` uniformly spaced samples (oldest
+    first, ``period`` s apart) at the newest one: rows d/dt and d^2/dt^2. The degree drops to
+    ``samples - 1`` when there are too few samples for it."""
+    return _weights(np.arange(-(samples - 1), 1) * period, min(degree, samples - 1))
+
+
 class DerivativeEstimator:
     """Causal Savitzky-Golay rate and acceleration estimates (see the module docstring).
 
@@ -115,10 +122,7 @@ class DerivativeEstimator:
         self._q = np.zeros((window, n_joints))
         self._count = 0
         # weights for k samples on the uniform grid, newest last: offsets -(k-1)T .. 0
-        self._uniform = {
-            k: _weights(np.arange(-(k - 1), 1) * period, min(degree, k - 1))
-            for k in range(2, window + 1)
-        }
+        self._uniform = {k: uniform_weights(k, period, degree) for k in range(2, window + 1)}
 
     @classmethod
     def from_config(cls, sec: Section, n_joints: int, period: float) -> DerivativeEstimator:

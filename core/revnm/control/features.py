@@ -1,0 +1,270 @@
+"""The RevNM state set h (Fig. "RevNM"), built by one implementation offline and online.
+
+A model's inputs are named in its metadata (``revnm.inputs``): one name per column of h, e.g.
+``boom.x1[k]``, ``arm.x2[k-1]``, ``boom.p_cap[k]``, ``supply_pressure[k]``, ``boom.u[k-2]``.
+:class:`FeatureLayout` parses such names once and gathers the columns from a time series of
+channels (:class:`ChannelSeries`) with one fancy index. Training (``revnm_tools.dataset``)
+gathers whole recordings; the hybrid controller keeps a short ring of the same channels
+(:class:`FeatureHistory`) and gathers its newest row every tick. Both call
+:meth:`FeatureLayout.gather` on the same channel matrix, so h at run time is built exactly as
+it was for training.
+
+Channels per joint, in the machine's joint order:
+
+=========  =======  ==========================================================================
+channel    unit     meaning at sample k
+=========  =======  ==========================================================================
+x1         rad      the measured angle q (the inclinometer reading, unfiltered)
+x2         rad/s    the causal rate estimate (Savitzky-Golay, :mod:`revnm.control.estimation`)
+x3         rad/s^2  the causal acceleration estimate (same filter)
+u          -1..1    the valve command in force over the period after sample k
+p_cap      Pa       cap-side chamber pressure
+p_rod      Pa       rod-side chamber pressure
+=========  =======  ==========================================================================
+
+plus ``supply_pressure`` (Pa) and ``displacement`` (pump fraction 0..1) per machine.
+
+Causality: every column of h must be known when the controller builds h at sample k, so the
+x channels are the *causal* estimates the daemon computes (never a zero-phase filtered signal,
+which would hand the model a look at sample k+1), and ``u`` appears only with a lag of at
+least 1: u[k] is what the inverse model solves for. At sample k the cab reports the command it
+is applying at that instant (PROTOCOL.md State ``u``), which is the answer to state k-1: the
+command in force over period k-1. :class:`FeatureHistory` files it there.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from revnm.control.estimation import DerivativeEstimator, Measurement, uniform_weights
+
+__all__ = [
+    "JOINT_CHANNELS",
+    "MACHINE_CHANNELS",
+    "ChannelSeries",
+    "FeatureError",
+    "FeatureHistory",
+    "FeatureLayout",
+    "causal_derivatives",
+]
+
+FloatArray = np.ndarray
+
+JOINT_CHANNELS = ("x1", "x2", "x3", "u", "p_cap", "p_rod")
+MACHINE_CHANNELS = ("supply_pressure", "displacement")
+_NAME = re.compile(
+    r"^(?:(?P<joint>[A-Za-z_][A-Za-z0-9_]*)\.)?(?P<channel>\w+)\[k(?:-(?P<lag>\d+))?\]$"
+)
+
+
+class FeatureError(ValueError):
+    """A feature name this module cannot build (``name`` and ``reason``)."""
+
+    def __init__(self, name: str, reason: str) -> None:
+        super().__init__(f"feature {name!r}: {reason}")
+        self.name = name
+        self.reason = reason
+
+
+def channel_count(n_joints: int) -> int:
+    """Columns of the channel matrix: the joint channels of every joint, then the machine's."""
+    return len(JOINT_CHANNELS) * n_joints + len(MACHINE_CHANNELS)
+
+
+@dataclass(frozen=True)
+class ChannelSeries:
+    """Channels over T samples on a uniform grid (units: module docstring).
+
+    x: (T, J, 3); u: (T, J), the command in force over the period after each sample;
+    pressures: (T, J, 2) [cap, rod] or None; supply_pressure, displacement: (T,) or None.
+    """
+
+    x: FloatArray
+    u: FloatArray
+    pressures: FloatArray | None = None
+    supply_pressure: FloatArray | None = None
+    displacement: FloatArray | None = None
+
+    def matrix(self) -> FloatArray:
+        """(T, :func:`channel_count`) float64; NaN where a channel is absent."""
+        t, n = self.u.shape
+        out = np.full((t, channel_count(n)), np.nan)
+        per = len(JOINT_CHANNELS)
+        for j in range(n):
+            out[:, per * j : per * j + 3] = self.x[:, j, :]
+            out[:, per * j + 3] = self.u[:, j]
+            if self.pressures is not None:
+                out[:, per * j + 4 : per * j + 6] = self.pressures[:, j, :]
+        if self.supply_pressure is not None:
+            out[:, per * n] = self.supply_pressure
+        if self.displacement is not None:
+            out[:, per * n + 1] = self.displacement
+        return out
+
+
+@dataclass(frozen=True)
+class FeatureLayout:
+    """The parsed column names of h: for each column, its channel matrix column and lag."""
+
+    joints: tuple[str, ...]
+    names: tuple[str, ...]
+    columns: FloatArray  #: (F,) int, column of the channel matrix
+    lags: FloatArray  #: (F,) int, samples back from k
+
+    @classmethod
+    def parse(cls, names: Sequence[str], joints: Sequence[str]) -> FeatureLayout:
+        """Parse ``names`` for a machine with ``joints``; :class:`FeatureError` on a name that
+        is malformed, unknown, for another joint, or not causal (``u[k]``)."""
+        joints = tuple(joints)
+        per = len(JOINT_CHANNELS)
+        columns, lags = [], []
+        if not names:
+            raise FeatureError("", "the state set is empty")
+        for name in names:
+            m = _NAME.match(name)
+            if m is None:
+                raise FeatureError(name, "not of the form '<joint>.<channel>[k-<lag>]'")
+            joint, channel, lag = m["joint"], m["channel"], int(m["lag"] or 0)
+            if joint is None:
+                if channel not in MACHINE_CHANNELS:
+                    raise FeatureError(name, f"machine channels are {MACHINE_CHANNELS}")
+                column = per * len(joints) + MACHINE_CHANNELS.index(channel)
+            else:
+                if joint not in joints:
+                    raise FeatureError(name, f"joint {joint!r} is not one of {joints}")
+                if channel not in JOINT_CHANNELS:
+                    raise FeatureError(name, f"joint channels are {JOINT_CHANNELS}")
+                if channel == "u" and lag == 0:
+                    raise FeatureError(name, "u[k] is the inverse model's output, not an input")
+                column = per * joints.index(joint) + JOINT_CHANNELS.index(channel)
+            columns.append(column)
+            lags.append(lag)
+        return cls(joints, tuple(names), np.array(columns), np.array(lags))
+
+    @property
+    def max_lag(self) -> int:
+        return int(self.lags.max())
+
+    def uses(self, channel: str) -> bool:
+        """Whether any column reads ``channel`` (e.g. ``p_cap``, ``supply_pressure``)."""
+        per, n = len(JOINT_CHANNELS), len(self.joints)
+        if channel in MACHINE_CHANNELS:
+            return bool(np.any(self.columns == per * n + MACHINE_CHANNELS.index(channel)))
+        joint_cols = self.columns[self.columns < per * n]
+        return bool(np.any(joint_cols % per == JOINT_CHANNELS.index(channel)))
+
+    def gather(self, matrix: FloatArray, k: FloatArray | int) -> FloatArray:
+        """h at sample indices ``k`` of a channel matrix: (len(k), F), or (F,) for one int.
+
+        Every k must be >= :attr:`max_lag`. Real-time path for one int (one fancy index).
+        """
+        if isinstance(k, int | np.integer):
+            return matrix[k - self.lags, self.columns]
+        k = np.asarray(k)
+        return matrix[k[:, None] - self.lags[None, :], self.columns[None, :]]
+
+
+def causal_derivatives(
+    q: FloatArray, period: float, window: int = 7, degree: int = 2
+) -> tuple[FloatArray, FloatArray]:
+    """(qd rad/s, qdd rad/s^2), each shaped like ``q`` (T, ...): what
+    :class:`~revnm.control.estimation.DerivativeEstimator` returns sample by sample on a
+    uniform grid of ``period`` s, including its start-up (fewer samples, lower degree), for a
+    whole recording at once (offline: training sets)."""
+    q = np.asarray(q, dtype=np.float64)
+    n = q.shape[0]
+    qd, qdd = np.zeros_like(q), np.zeros_like(q)
+    for k in range(1, min(window - 1, n)):  # start-up: k + 1 samples
+        w = uniform_weights(k + 1, period, degree)
+        qd[k], qdd[k] = np.tensordot(w, q[: k + 1], axes=1)
+    if n >= window:
+        w = uniform_weights(window, period, degree)
+        # windows[i] = q[i : i + window], the fit at its newest sample i + window - 1
+        windows = np.lib.stride_tricks.sliding_window_view(q, window, axis=0)
+        est = np.einsum("dw,t...w->dt...", w, windows)
+        qd[window - 1 :], qdd[window - 1 :] = est[0], est[1]
+    return qd, qdd
+
+
+class FeatureHistory:
+    """The online side: a ring of the last ``depth`` channel rows, newest last.
+
+    :meth:`push` takes each tick's measurement (angles, pressures, pump, the cab's applied
+    command) and computes x2, x3 with its own :class:`DerivativeEstimator` configured like the
+    training set's (``window``, ``degree``), so the daemon's PD estimator settings cannot
+    drift away from the model's. :meth:`ready` is False until ``max(max_lag + 1, window)``
+    consecutive samples are in (after a reset or a gap): the lags and a full estimator window,
+    which is also where a training set's first sample of every run is taken.
+    Real-time path: :meth:`push`, :meth:`gather`.
+    """
+
+    def __init__(
+        self,
+        layouts: Sequence[FeatureLayout],
+        *,
+        period: float,
+        window: int = 7,
+        degree: int = 2,
+    ) -> None:
+        if not layouts:
+            raise ValueError("no layouts")
+        self.layouts = tuple(layouts)
+        self.joints = layouts[0].joints
+        n = len(self.joints)
+        self.depth = max(lay.max_lag for lay in layouts) + 1
+        self.estimator = DerivativeEstimator(n, period=period, window=window, degree=degree)
+        self.period = period
+        # one row more than the lags when there are none: the cab's report of the previous
+        # period's command goes into the row before the newest
+        self._rows = np.full((max(self.depth, 2), channel_count(n)), np.nan)
+        self._per = len(JOINT_CHANNELS)
+        self._count = 0
+        self._needed = max(self.depth, window)
+        self._t: float | None = None
+
+    def reset(self) -> None:
+        self.estimator.reset()
+        self._rows[:] = np.nan
+        self._count = 0
+        self._t = None
+
+    def push(self, m: Measurement) -> None:
+        """Add the sample of ``m``. A gap over 1.5 periods (a lost state) restarts the history,
+        as it splits a recording offline."""
+        if self._t is not None and not 0.0 < m.t - self._t <= 1.5 * self.period:
+            self.reset()
+        self._t = m.t
+        qd, qdd = self.estimator.update(m.t, m.q)
+        rows, per, n = self._rows, self._per, len(self.joints)
+        rows[:-1] = rows[1:]
+        row = rows[-1]
+        row[:] = np.nan
+        for j in range(n):
+            row[per * j] = m.q[j]
+            row[per * j + 1] = qd[j]
+            row[per * j + 2] = qdd[j]
+            rows[-2, per * j + 3] = m.u_applied[j]  # in force over the previous period
+            if m.pressures is not None:
+                row[per * j + 4 : per * j + 6] = m.pressures[j]
+        if m.supply_pressure is not None:
+            row[per * n] = m.supply_pressure
+        if m.displacement is not None:
+            row[per * n + 1] = m.displacement
+        self._count = min(self._count + 1, self._needed)
+
+    @property
+    def ready(self) -> bool:
+        return self._count >= self._needed
+
+    @property
+    def newest(self) -> FloatArray:
+        """The newest channel row (x2, x3 as estimated), read-only view."""
+        return self._rows[-1]
+
+    def gather(self, index: int) -> FloatArray:
+        """h (F,) of layout ``index`` at the newest sample (NaN where a channel is missing)."""
+        return self.layouts[index].gather(self._rows, len(self._rows) - 1)
