@@ -39,6 +39,7 @@ from typing import Any, Final
 
 from revnm.config import ConfigError, Section
 from revnm.control import ControlLoop
+from revnm.control.controllers import CONTROLLER_KINDS, HYBRID_LIMIT_KEYS
 from revnm.logs import LOG_LEVELS
 from revnm.machine import DEFAULT_MACHINE, MachineDescription
 from revnm.options import (
@@ -62,6 +63,7 @@ from revnm.options import (
     string,
 )
 from revnm.protocol import EPOCH_MAX
+from revnm_daemon.model import ModelError, ModelSlot, load_model
 from revnm_daemon.service import DaemonSettings
 
 __all__ = [
@@ -80,9 +82,14 @@ ENV_PREFIX: Final = "REVNM_DAEMON_"
 EXAMPLE_CONFIG: Final = Path(__file__).parent / "configs" / "daemon.yaml"
 AUTO: Final = "auto"
 TASK_PRESETS: Final = ("simulation", "experiment")
-CONTROLLERS: Final = ("pd", "pd_compensated")
-# Keys only the compensated controller reads (revnm.control.controllers.controller_from_config).
+CONTROLLERS: Final = CONTROLLER_KINDS
+# Keys only the compensated and hybrid controllers read (controller_from_config).
 _COMPENSATION_KEYS: Final = ("dead_zone", "hysteresis", "smoothing", "scale")
+# Keys only the hybrid controller reads.
+_HYBRID_KEYS: Final = ("k1", "k2", "k3", "t_window", "h_source", *HYBRID_LIMIT_KEYS)
+DEFAULT_MODEL: Final = "default"
+#: Where the shipped models live: <machine name>.onnx, exported by tools/export_onnx.py.
+SHIPPED_MODELS: Final = Path(__file__).parent / "models"
 # Keys of a circle task that --task-preset keeps: how long and how it starts, not its shape.
 _KEPT_CIRCLE_KEYS: Final = ("laps", "ramp", "phase")
 
@@ -103,6 +110,15 @@ def _telemetry(value: Any, text: bool) -> str | None:
         return None
     if not isinstance(value, str):
         raise ValueError(f"must be a CSV path, 'DIR/', 'auto' or none, got {value!r}")
+    return value.strip()
+
+
+def _model(value: Any, text: bool) -> str | None:
+    """``default`` (the shipped model of the machine), an ONNX path, or none."""
+    if value is None or value is False or (isinstance(value, str) and value.strip().lower() in OFF):
+        return None
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(f"must be 'default', an ONNX path or none, got {value!r}")
     return value.strip()
 
 
@@ -142,6 +158,15 @@ OPTION_SET: Final = OptionSet(ENV_PREFIX, (
            "telemetry CSV, one row per tick (appended to if it exists); 'DIR/' or 'auto' "
            "(the working directory) writes a new DIR/telemetry-<UTC time>-<epoch>.csv per "
            "run; none: off", "PATH|DIR/|auto|none", path=lambda value: value != AUTO),
+    Option("model", _model, DEFAULT_MODEL,
+           "RevNM model (ONNX, tools/export_onnx.py) the hybrid controller runs: 'default' "
+           "(the model shipped for the machine, if there is one), a path (a deploy "
+           "replaces the file atomically and the daemon swaps it in), or none; loaded, "
+           "checked against the machine description and warmed up before READY",
+           "default|PATH|none", path=lambda value: value != DEFAULT_MODEL),
+    Option("model_refresh", partial(number, ge=0.0), 2.0,
+           "s between checks of the model file for a new deploy (0: never); a file that "
+           "fails to load is logged and the previous model kept", "S"),
     Option("epoch", _epoch, "random",
            "this run's epoch (PROTOCOL.md), 0 .. 2^63-1; 'random' draws one at start, as "
            "the protocol wants: set it only for reproducible tests", "N|random"),
@@ -154,8 +179,9 @@ OPTION_SET: Final = OptionSet(ENV_PREFIX, (
            "(simulation or experiment; a file circle's laps, ramp and phase are kept)",
            "NAME", in_file=False),
     Option("controller", choice(CONTROLLERS), None,
-           "override control.controller.kind: pd (the manufacturer's baseline) or "
-           "pd_compensated (PD + dead-zone compensation); gains stay", "KIND", in_file=False),
+           "override control.controller.kind: pd (the manufacturer's baseline), "
+           "pd_compensated (PD + dead-zone compensation) or hybrid (RevNM inversion + PD, "
+           "needs a model); gains stay", "KIND", in_file=False),
 ), program="revnm-daemon", file_sections=("control",))  # fmt: skip
 OPTIONS: Final[tuple[Option, ...]] = OPTION_SET.options
 
@@ -178,6 +204,8 @@ class DaemonConfig:
     epoch: int | str  #: an int, or "random"
     log_level: str
     status_interval: float  #: s
+    model: str | None
+    model_refresh: float  #: s
     task_preset: str | None
     controller: str | None
     control: Any = None
@@ -212,9 +240,11 @@ class DaemonConfig:
             controller = section.get("controller")
             controller = dict(controller) if isinstance(controller, Mapping) else {}
             controller["kind"] = self.controller
+            dropped = () if self.controller == "hybrid" else _HYBRID_KEYS
             if self.controller == "pd":
-                for key in _COMPENSATION_KEYS:
-                    controller.pop(key, None)
+                dropped = (*dropped, *_COMPENSATION_KEYS)
+            for key in dropped:
+                controller.pop(key, None)
             section["controller"] = controller
         return section
 
@@ -255,7 +285,14 @@ def resolve(config: DaemonConfig, *, now: datetime.datetime | None = None) -> Da
             f"of {machine.name}: an overrun would go unnoticed"
         )
     key = read_key(config.key_file, config.origin("key_file"))
-    control = _control_loop(config, machine)
+    model_path = model_file(config.model, machine)
+    slot = None
+    if model_path is not None:
+        try:
+            slot = ModelSlot(machine, load_model(model_path, machine))
+        except ModelError as exc:
+            raise config.origin("model").error(str(exc)) from None
+    control = _control_loop(config, machine, slot.model if slot else None)
     epoch = secrets.randbits(63) if config.epoch == "random" else int(config.epoch)
     telemetry = None
     if config.telemetry is not None:
@@ -273,10 +310,26 @@ def resolve(config: DaemonConfig, *, now: datetime.datetime | None = None) -> Da
         telemetry=telemetry,
         epoch=epoch,
         status_interval=config.status_interval,
+        model_slot=slot,
+        model_path=model_path,
+        model_refresh=config.model_refresh,
     )
 
 
-def _control_loop(config: DaemonConfig, machine: MachineDescription) -> ControlLoop:
+def model_file(value: str | None, machine: MachineDescription) -> Path | None:
+    """The model file the ``model`` option names: ``default`` is the shipped model of the
+    machine (None when there is none), otherwise the path; None for none."""
+    if value is None:
+        return None
+    if value == DEFAULT_MODEL:
+        shipped = SHIPPED_MODELS / f"{machine.name}.onnx"
+        return shipped if shipped.is_file() else None
+    return Path(value)
+
+
+def _control_loop(
+    config: DaemonConfig, machine: MachineDescription, model: object | None
+) -> ControlLoop:
     if config.control is None:
         if config.config_file is None:
             raise ConfigError(
@@ -291,7 +344,7 @@ def _control_loop(config: DaemonConfig, machine: MachineDescription) -> ControlL
         Section(config.control, source, "control")  # raises, naming file and key
     section = Section(config.effective_control(), source, "control")
     try:
-        return ControlLoop.from_config(section, machine, source=source)
+        return ControlLoop.from_config(section, machine, source=source, model=model)
     except ConfigError as error:
         # An error inside an overridden part is the override's, not the file's.
         for name, part in (("task_preset", "control.task"), ("controller", "control.controller")):

@@ -7,7 +7,8 @@
   other joints or another format version, with a :class:`ModelError` naming file and reason.
 * :class:`RevnmModel` evaluates one sample in physical units: float64 numpy in and out, float32
   inside (the graph's type; relative rounding ~6e-8, far below sensor noise). Real-time path:
-  :meth:`RevnmModel.inverse`, :meth:`RevnmModel.inverse_all`, :meth:`RevnmModel.forward` copy
+  :meth:`RevnmModel.inverse`, :meth:`RevnmModel.inverse_all`, :meth:`RevnmModel.forward` and
+  :meth:`RevnmModel.terms_all` (what the hybrid controller calls each tick) copy
   into preallocated input buffers and run the session; only the tiny output arrays of
   onnxruntime are allocated.
 * :class:`ModelSlot` holds the model in use and swaps in a new one only if it loads and
@@ -104,6 +105,9 @@ class RevnmModel:
         self._forward = {
             j: self._binding([(f"{j}.forward", self._j[j].forward)]) for j in self.joints
         }
+        self._terms = self._binding([o for j in self.joints for o in self._inverse_outputs(j)[1:]])
+        self._t_all = np.zeros((len(self.joints), 3))
+        self._s_all = np.zeros(len(self.joints))
 
     def _inverse_outputs(self, j: str) -> list[tuple[str, np.ndarray]]:
         jt = self._j[j]
@@ -157,6 +161,18 @@ class RevnmModel:
             for jt in self._j.values()
         ]
 
+    def terms_all(self, h: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Real-time path. T (J, 3) and S (J,) of every joint, normalised units, for ``h``
+        indexed by joint name or in joint order (the hybrid controller's per-tick call,
+        :class:`revnm.control.hybrid.RevnmTerms`). The arrays are reused by the next call."""
+        for i, (j, jt) in enumerate(self._j.items()):
+            jt.h[0] = h[j] if isinstance(h, dict) else h[i]
+        self.session.run_with_iobinding(self._terms)
+        for i, jt in enumerate(self._j.values()):
+            self._t_all[i] = jt.t[0]
+            self._s_all[i] = jt.s[0, 0]
+        return self._t_all, self._s_all
+
     def forward(self, joint: str, h: np.ndarray, x2: float, x3: float, u: float) -> np.ndarray:
         """Real-time path. Eq 14 for one sample: the predicted (dx1, dx2, dx3), physical
         (a float64 copy, (3,))."""
@@ -172,7 +188,7 @@ class RevnmModel:
         """Run the graph a few times (first runs allocate and page in); not real-time."""
         for _ in range(runs):
             self.session.run_with_iobinding(self._inverse_all)
-            for binding in (*self._inverse.values(), *self._forward.values()):
+            for binding in (*self._inverse.values(), *self._forward.values(), self._terms):
                 self.session.run_with_iobinding(binding)
 
 
@@ -322,7 +338,10 @@ def benchmark(model: RevnmModel, calls: int = 5000, warmup: int = 500, seed: int
 
     h = {j: sample(f"{j}.h") for j in model.joints}
     dx = {j: sample(f"{j}.dx") for j in model.joints}
-    cases: dict[str, Any] = {"tick": lambda: model.inverse_all(h, dx)}
+    cases: dict[str, Any] = {
+        "tick": lambda: model.inverse_all(h, dx),
+        "terms_all": lambda: model.terms_all(h),  # the hybrid controller's per-tick call
+    }
     for j in model.joints:
         cases[f"inverse.{j}"] = lambda j=j: model.inverse(j, h[j], dx[j])
         cases[f"forward.{j}"] = lambda j=j: model.forward(j, h[j], 0.0, 0.0, 0.0)

@@ -31,6 +31,7 @@ from revnm.control.supervisor import State, Transition
 from revnm.machine import MachineDescription
 from revnm.protocol import ControllerLink, LocalProtocolError, Mode
 from revnm.protocol.events import Dropped, LinkLost, SendHold, StateAccepted, StreamStarted
+from revnm_daemon.model import ModelSlot
 from revnm_daemon.sdnotify import Notifier
 from revnm_daemon.telemetry import TelemetryWriter
 
@@ -54,6 +55,9 @@ class DaemonSettings:
     telemetry: Path | None = None
     epoch: int | None = None  #: this run's epoch; random when None
     status_interval: float = 1.0  #: s between STATUS= updates and stats log lines
+    model_slot: ModelSlot | None = None  #: the loaded, warmed-up RevNM model, if any
+    model_path: Path | None = None  #: its file, checked for new deploys
+    model_refresh: float = 2.0  #: s between those checks; 0: never
 
 
 class DaemonService(asyncio.DatagramProtocol):
@@ -85,6 +89,7 @@ class DaemonService(asyncio.DatagramProtocol):
         self._column_set: frozenset[str] = frozenset()
         self._last_pet = 0.0
         self._pet_every = (self.notifier.watchdog_interval or 0.0) / 4
+        self._reported_error: object | None = None
 
     # --- start and stop ---------------------------------------------------------------------
 
@@ -112,14 +117,76 @@ class DaemonService(asyncio.DatagramProtocol):
             epoch=self.link.epoch,
             authenticated=self.settings.key is not None,
             telemetry=str(self.settings.telemetry) if self.settings.telemetry else None,
+            controller=type(self.control.controller).__name__,
         )
+        self._log_model("model loaded")
         # Everything built so far lives for the whole run: keep the cyclic collector off it,
         # so its collections stay short on the real-time path.
         gc.collect()
         gc.freeze()
         self.notifier.ready(self._status_line())
         self._loop.call_later(self.settings.status_interval, self._report_status)
+        if self.settings.model_slot is not None and self.settings.model_refresh > 0:
+            self._loop.call_later(self.settings.model_refresh, self._check_model)
         return bound
+
+    # --- model deploys (off the tick) -------------------------------------------------------
+
+    def _log_model(self, event: str) -> None:
+        slot = self.settings.model_slot
+        if slot is None or slot.model is None:
+            return
+        meta = slot.model.meta
+        log.info(
+            event,
+            path=str(slot.model.path),
+            training_hash=slot.model.training_hash,
+            created=meta.get("created"),
+            form=slot.model.form,
+        )
+
+    def _check_model(self) -> None:
+        """Look for a newly deployed model file in a worker thread (loading and warming up
+        take milliseconds to seconds); the swap happens back on the event loop, between
+        ticks."""
+        if self._stopped.is_set():
+            return
+        slot, path = self.settings.model_slot, self.settings.model_path
+        future = self._loop.run_in_executor(None, slot.refresh, path)
+        future.add_done_callback(self._model_checked)
+
+    def _model_checked(self, future: asyncio.Future) -> None:
+        if self._stopped.is_set():
+            return
+        slot = self.settings.model_slot
+        try:
+            swapped = future.result()
+        except Exception as exc:  # a bug in the loader: keep the model in use, say so
+            log.error("model refresh failed", error=repr(exc))
+            swapped = False
+        if swapped:
+            self._use_model()
+        elif slot.last_error is not None and slot.last_error is not self._reported_error:
+            self._reported_error = slot.last_error
+            self.counters["model_rejected"] += 1
+            log.error("model rejected, previous kept", path=slot.last_error.path,
+                      reason=slot.last_error.reason)  # fmt: skip
+        self._loop.call_later(self.settings.model_refresh, self._check_model)
+
+    def _use_model(self) -> None:
+        """Hand the new model to the controller (if it runs one). Not real-time: the
+        controller rebuilds its feature history; it runs between two ticks."""
+        controller = self.control.controller
+        model = self.settings.model_slot.model
+        if hasattr(controller, "set_model"):
+            try:
+                controller.set_model(model)
+            except ValueError as exc:
+                self.counters["model_rejected"] += 1
+                log.error("model does not fit the controller, previous kept", error=str(exc))
+                return
+        self.counters["model_deployed"] += 1
+        self._log_model("model deployed")
 
     async def wait_stopped(self) -> None:
         await self._stopped.wait()
@@ -187,12 +254,24 @@ class DaemonService(asyncio.DatagramProtocol):
             for tr in tick.transitions:
                 if tr.changed:
                     self._log_transition(tr)
+            output = tick.output
+            if output is not None and (output.notes or "model_fault" in output.observations):
+                self._model_events(output)
             if elapsed > self.settings.tick_budget:
                 self.counters["tick_overrun"] += 1
                 self._feed(TickOverrun(elapsed, self.settings.tick_budget))
             self._pet_watchdog(now)
             if self.telemetry is not None:
                 self._write_telemetry(tick, accepted, now)
+
+    def _model_events(self, output: Any) -> None:
+        """Count faulted model ticks, log the controller's notes (once per occurrence)."""
+        flags = output.observations.get("model_fault")
+        if flags is not None and flags.any():
+            self.counters["model_fault_ticks"] += 1
+        for note in output.notes:
+            self.counters["model_notes"] += 1
+            log.warning("controller", note=note)
 
     def _schedule_timer(self) -> None:
         deadline = self.link.get_timer()
@@ -293,6 +372,7 @@ class DaemonService(asyncio.DatagramProtocol):
         rec += ["limits", "issues", "transitions"]
         per_joint = ["q", "qd", "u_applied", "q_ref", "qd_ref", "u_requested", "u"]
         per_joint += list(self.control.controller.component_names)
+        per_joint += list(getattr(self.control.controller, "observation_names", ()))
         joints = [f"{name}.{j}" for name in per_joint for j in self.joints]
         return (*base, *rec, *joints, "p_ref.x", "p_ref.y")
 

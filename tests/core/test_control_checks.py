@@ -69,3 +69,11 @@ def test_jumps_and_time_are_checked_against_the_previous_good_sample() -> None:
 def test_limits_from_config_reject_an_empty_range() -> None:
     with pytest.raises(ConfigError, match="pressure_range"):
         CheckLimits.from_config(Section({"pressure_range": [1e7, 1e6]}, "d.yaml"))
+
+
+def test_a_chamber_near_vacuum_read_through_sensor_noise_is_plausible() -> None:
+    # -1 bar gauge (vacuum) plus 3 bar of noise: seen on the bench rig, used to trip at -2 bar
+    c = SensorChecker(KIN, JOINTS)
+    assert c.check(m(p=[[-3.0e5, 1e6], [2e6, 1e6]])) == ()
+    # a broken transducer reads far below vacuum and is still caught
+    assert any("implausible" in i for i in c.check(m(0.05, p=[[-2.0e6, 1e6], [2e6, 1e6]])))

@@ -239,5 +239,6 @@ print(" ".join(sorted({{m.split(".")[0] for m in sys.modules}})))
     # Private helpers (_cython_*, cython_runtime, _distutils_hack from a .pth) are no libraries.
     public = {m for m in loaded if not m.startswith("_") and m != "cython_runtime"}
     third_party = public - set(sys.stdlib_module_names)
-    allowed = {"revnm", "revnm_daemon", "numpy", "yaml", "msgpack", "structlog"}
+    # onnxruntime runs the RevNM model (loaded before READY); torch never
+    allowed = {"revnm", "revnm_daemon", "numpy", "yaml", "msgpack", "structlog", "onnxruntime"}
     assert third_party <= allowed, third_party - allowed

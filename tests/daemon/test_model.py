@@ -195,7 +195,14 @@ def test_slot_keeps_the_previous_model_on_a_bad_deploy(
 
 def test_benchmark_reports_median_and_p99(model: RevnmModel) -> None:
     result = benchmark(model, calls=200, warmup=20)
-    assert set(result) == {"tick", "inverse.boom", "inverse.arm", "forward.boom", "forward.arm"}
+    assert set(result) == {
+        "tick",
+        "terms_all",
+        "inverse.boom",
+        "inverse.arm",
+        "forward.boom",
+        "forward.arm",
+    }
     for r in result.values():
         assert 0 < r["median_us"] <= r["p99_us"] <= r["max_us"]
     json.dumps(result)

@@ -43,7 +43,15 @@ Targets (``form``), from the zero-phase states xf = (qf, qdf, qddf):
     The last sample of a run has no successor and is dropped.
 With ``cutoff_hz=None`` the targets are not filtered (xf[:, 0] = q exactly).
 
-Target filter cut-off (default 6 Hz, 4th-order Butterworth run forwards and backwards, so zero
+Target filter cut-off (default 2.5 Hz since the inputs became causal; the analysis below is
+of the first version, which filtered the inputs too, and found 6 Hz best for the derivatives.
+What decides now is whether the target the inverse model solves for is predictable from
+causal inputs at all: the change of the acceleration over one period, dx3, had an R^2 of
+0.01 (boom) and 0.26 (arm) on held-out runs at 6 Hz and 0.81 for both at 2.5 Hz (300
+excitation runs, 90 s of training each, tools/train.py --cutoff). Above 2.5 Hz dx3 is mostly
+the 2-6 Hz hydraulic oscillation, which no command of the next 50 ms can steer, and an
+inverse of it demands commands that chatter between the limits. The 0.05-1.2 Hz motion and
+the angle change dx1 are kept. 6 Hz, 4th-order Butterworth run forwards and backwards, so zero
 phase and an effective 8th-order magnitude): at 20 Hz sampling the Nyquist frequency is
 10 Hz, so of the plant's 2-30 Hz hydraulic modes only the 2-10 Hz part is seen at all (the
 rest aliases into the band). The valve excitation is 0.05-1.2 Hz (excitation.py), but the
@@ -319,7 +327,7 @@ class Recording:
 class Preprocessing:
     """Offline filtering and differentiation (defaults and their reasons: module docstring)."""
 
-    cutoff_hz: float | None = 6.0  #: Butterworth cut-off of the targets; None: no filtering
+    cutoff_hz: float | None = 2.5  #: Butterworth cut-off of the targets; None: no filtering
     order: int = 4  #: Butterworth order (doubled in magnitude by filtfilt)
     edge: int = 5  #: samples trimmed at both ends of every run
     estimator_window: int = 7  #: causal Savitzky-Golay window of the inputs x2, x3, samples

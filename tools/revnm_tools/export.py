@@ -174,7 +174,7 @@ def _scale(normaliser: Normaliser, name: str) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = normaliser.ranges[name]
     lo = np.asarray(lo, np.float64).reshape(-1)
     span = np.asarray(hi, np.float64).reshape(-1) - lo
-    return lo, np.where(span > 0, span, 1.0)
+    return lo, np.where(span != 0, span, 1.0)
 
 
 def _layers(model: JointRevNM) -> list[tuple[np.ndarray, np.ndarray]]:

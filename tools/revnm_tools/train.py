@@ -44,9 +44,18 @@ import matplotlib
 import numpy as np
 import torch
 
+from revnm.control import joint_directions
+from revnm.kinematics import Kinematics
 from revnm.machine import load_machine
 from revnm_hil.plant import PlantParams
-from revnm_tools.dataset import Normaliser, Recording, StateSet, TrainingSet, build_training_set
+from revnm_tools.dataset import (
+    Normaliser,
+    Preprocessing,
+    Recording,
+    StateSet,
+    TrainingSet,
+    build_training_set,
+)
 from revnm_tools.excitation import generate
 from revnm_tools.metrics import (
     EtaResult,
@@ -291,6 +300,32 @@ def evaluate_eta(
     }
 
 
+def evaluate_eta_clean(
+    models: dict[str, JointRevNM],
+    ts: TrainingSet,
+    q_clean: dict[str, np.ndarray],
+    split: str = "test",
+    min_change: float = 0.0,
+) -> dict[str, EtaResult]:
+    """eta per joint against the emulator's noise-free angle change (the paper's simulation
+    study judged against exact simulator states). ``q_clean[run name]`` is that run's (P, J)
+    noise-free angle (:attr:`ExcitationRuns.q_clean`); the prediction is the same as in
+    :func:`evaluate_eta`, only the reference differs (it drops the sensor noise that the
+    measured, filtered angle change still carries: about 0.8 of the angle noise std per
+    period, 2.7e-4 rad for the boom, which caps eta on measured data well below 1)."""
+    out = {}
+    for j, joint in enumerate(ts.joints):
+        dx_hat, _ = one_period_changes(models[joint], ts, split, joint)
+        d = ts.data[split][joint]
+        names = [ts.meta["runs"][r] for r in d["run"]]
+        k = d["k"]
+        dx = np.array(
+            [q_clean[n][i + 1, j] - q_clean[n][i, j] for n, i in zip(names, k, strict=True)]
+        )
+        out[joint] = prediction_accuracy(dx_hat, dx, min_change)
+    return out
+
+
 # --------------------------------------------------------------------------- output
 
 
@@ -376,6 +411,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pressures", choices=("none", "own", "all"), default="own")
     ap.add_argument("--no-pump", action="store_true")
     ap.add_argument("--command-lags", type=int, default=2)
+    ap.add_argument(
+        "--cutoff", type=float, default=Preprocessing().cutoff_hz, help="target low-pass, Hz"
+    )
     ap.add_argument("--epochs", type=int, default=200)
     ap.add_argument("--batch-size", type=int, default=512)
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -413,11 +451,14 @@ def main(argv: list[str] | None = None) -> None:
         pump=not a.no_pump,
         command_lags=a.command_lags,
     )
+    directions = joint_directions(Kinematics.from_machine(machine))
     ts = build_training_set(
         Recording.from_excitation(runs, machine.joint_names),
         seed=a.seed,
         form=a.form,
         state_set=state_set,
+        preprocessing=Preprocessing(cutoff_hz=a.cutoff),
+        directions=dict(zip(machine.joint_names, directions.tolist(), strict=True)),
     )
     walls["build_training_set"] = time.perf_counter() - t0
 
@@ -440,6 +481,8 @@ def main(argv: list[str] | None = None) -> None:
     quantum = machine.plant.sensors.angle_quantum
     min_change = default_min_change(quantum, a.quanta)
     etas = evaluate_eta(result.models, ts, "test", min_change)
+    clean = {f"excitation/{r}": runs.q_clean[r].astype(np.float64) for r in range(a.runs)}
+    etas_clean = evaluate_eta_clean(result.models, ts, clean, "test", min_change)
     walls["evaluate"] = time.perf_counter() - t0
 
     save_checkpoint(result, out.with_suffix(".pt"))
@@ -461,6 +504,7 @@ def main(argv: list[str] | None = None) -> None:
         "stopped": result.stopped,
         "best_val_loss": {j: result.best_val_loss(j) for j in ts.joints},
         "eta_test": {j: r.to_dict() for j, r in etas.items()},
+        "eta_test_noise_free": {j: r.to_dict() for j, r in etas_clean.items()},
         "eta_test_by_threshold": {  # sensitivity to the small-|dx| exclusion
             f"{q:g} quanta": {
                 j: {"eta": r.eta, "excluded": r.excluded}
@@ -476,4 +520,8 @@ def main(argv: list[str] | None = None) -> None:
     }
     out.with_suffix(".json").write_text(json.dumps(rep, indent=2))
     summary = ", ".join(f"{j} {r.eta:.4f} (excl {r.excluded})" for j, r in etas.items())
-    print(f"eta on test: {summary}; train {walls['train']:.0f} s; wrote {out}.pt/.json/.png")
+    clean_summary = ", ".join(f"{j} {r.eta:.4f}" for j, r in etas_clean.items())
+    print(
+        f"eta on test, measured: {summary}; against the noise-free angle: {clean_summary}; "
+        f"train {walls['train']:.0f} s; wrote {out}.pt/.json/.png"
+    )

@@ -44,11 +44,17 @@ FloatArray = np.ndarray
 class CheckLimits:
     """angle_tolerance: rad beyond the stroke limits; max_joint_rate: rad/s (the emulated
     machine's arm peaks near 0.6 rad/s); pressure_range: (low, high) Pa; u_tolerance: command
-    units / displacement fraction."""
+    units / displacement fraction.
+
+    The low end of ``pressure_range``: a chamber cannot go below vacuum, -1 bar gauge, but a
+    chamber near vacuum (a falling load outrunning its make-up) read by a sensor with 1 bar
+    of noise reads down to about -5 bar (4 standard deviations); -2 bar tripped the bench rig
+    about once per simulated hour of closed-loop data collection. A broken sensor (open loop
+    current: far below) is still caught."""
 
     angle_tolerance: float = 0.05
     max_joint_rate: float = 2.0
-    pressure_range: tuple[float, float] = (-2.0e5, 4.5e7)
+    pressure_range: tuple[float, float] = (-5.0e5, 4.5e7)
     u_tolerance: float = 0.01
 
     @classmethod

@@ -84,11 +84,16 @@ class ControlOutput:
         feedforward, compensation), for telemetry.
     fault: None, or why a model output was rejected (the hybrid controller: PD takes over
         and the supervisor is told, ``ModelFault``).
+    observations: named (n,) values for telemetry that are not parts of ``u`` (the hybrid
+        controller's model residual, rad).
+    notes: events worth a log line (warnings), reported once per occurrence.
     """
 
     u: FloatArray
     components: Mapping[str, FloatArray]
     fault: str | None = None
+    observations: Mapping[str, FloatArray] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
 
 
 @runtime_checkable
@@ -100,9 +105,11 @@ class Controller(Protocol):
         since the previous update, s; ``hold_integrators`` asks to freeze any integrating
         term (the start logic sets it while the machine has not started to move). Real-time.
     component_names: the names of ``ControlOutput.components`` (telemetry columns).
+    observation_names: the names of ``ControlOutput.observations`` (telemetry columns).
     """
 
     component_names: tuple[str, ...]
+    observation_names: tuple[str, ...]
 
     def reset(self) -> None: ...
 
@@ -185,6 +192,7 @@ class PDController:
     """
 
     component_names: tuple[str, ...] = ("proportional", "derivative", "feedforward")
+    observation_names: tuple[str, ...] = ()
 
     def __init__(self, gains: PDGains, direction: FloatArray) -> None:
         self.gains = gains
@@ -337,21 +345,42 @@ class DeadZoneCompensatedPD(PDController):
 
 # --- configuration ---------------------------------------------------------------------------
 
-CONTROLLER_KINDS = ("pd", "pd_compensated")
+CONTROLLER_KINDS = ("pd", "pd_compensated", "hybrid")
+
+HYBRID_LIMIT_KEYS = {
+    # key: (bounds, as HybridLimits fields)
+    "input_margin": {"ge": 0.0, "le": 1.0},
+    "reject_margin": {"ge": 0.0, "le": 10.0},
+    "command_limit": {"gt": 0.0, "le": 1.0},
+    "reject_command": {"gt": 0.0},
+    "derivative_weight": {"ge": 0.0, "le": 1.0},
+    "observer_bound": {"gt": 0.0},
+    "observer_time": {"gt": 0.0},
+    "inversion_share": {"ge": 0.0, "le": 1.0},
+    "smoothing_time": {"ge": 0.0, "le": 5.0},
+}
 
 
 def controller_from_config(
-    data: Section | Mapping, machine: MachineDescription, *, source: str = "<controller>"
+    data: Section | Mapping,
+    machine: MachineDescription,
+    *,
+    source: str = "<controller>",
+    model: object | None = None,
 ) -> PDController:
     """Build a controller from the daemon YAML's ``controller`` section.
 
-    Keys: ``kind`` (``pd`` or ``pd_compensated``); gains either ``paper_gains``
+    Keys: ``kind`` (``pd``, ``pd_compensated`` or ``hybrid``); gains either ``paper_gains``
     (``simulation`` or ``experiment``, with optional ``paper_error_unit``: ``deg``/``rad``)
     or ``kp`` (u/rad), ``kd`` (u s/rad), ``kff`` (u s/rad), each one number or a map joint ->
     number (defaults: :data:`DEFAULT_GAINS`). For ``pd_compensated``: optional ``dead_zone``
     (map joint -> [D_l, D_r]), ``hysteresis`` (map joint -> D_w or one number), ``smoothing``
     (eps, default 0.05), ``scale`` (0..1, one number or per joint); dead zone and hysteresis
-    default to the machine's plant section.
+    default to the machine's plant section. For ``hybrid`` (:mod:`revnm.control.hybrid`,
+    ``model`` required: a :class:`~revnm.control.hybrid.RevnmTerms`): the PD keys above (its
+    PD part), the same dead-zone keys with ``scale`` defaulting to 0, ``k1``, ``k2``, ``k3``
+    (1/s, > 0.5, one number or per joint; default 2), ``t_window`` (samples) and the limits
+    of :data:`HYBRID_LIMIT_KEYS` (:class:`~revnm.control.hybrid.HybridLimits`).
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -385,6 +414,53 @@ def controller_from_config(
         )
     except ValueError as exc:
         raise sec.error("dead_zone", str(exc)) from None
-    scale = per_joint_values(sec, "scale", joints, np.ones(len(joints)), ge=0.0, le=1.0)
+    scale0 = np.zeros(len(joints)) if kind == "hybrid" else np.ones(len(joints))
+    scale = per_joint_values(sec, "scale", joints, scale0, ge=0.0, le=1.0)
+    if kind == "pd_compensated":
+        sec.done()
+        return DeadZoneCompensatedPD(gains, direction, params, scale=scale)
+    return _hybrid_from_config(sec, machine, model, gains, direction, params, scale)
+
+
+def _hybrid_from_config(
+    sec: Section,
+    machine: MachineDescription,
+    model: object | None,
+    gains: PDGains,
+    direction: FloatArray,
+    params: DeadZoneParams,
+    scale: FloatArray,
+) -> PDController:
+    from revnm.control import hybrid  # noqa: PLC0415 (hybrid builds on this module)
+
+    joints = machine.joint_names
+    k = {
+        name: per_joint_values(sec, name, joints, np.full(len(joints), 2.0), gt=0.5)
+        for name in ("k1", "k2", "k3")
+    }
+    values: dict[str, float] = {
+        key: sec.number(key, getattr(hybrid.HybridLimits, key), **bounds)
+        for key, bounds in HYBRID_LIMIT_KEYS.items()
+    }
+    t_window = sec.integer("t_window", hybrid.HybridLimits.t_window, ge=3, le=50)
+    h_source = sec.string("h_source", "state", choices=("state", "reference"))
+    try:
+        limits = hybrid.HybridLimits(**values, t_window=t_window, h_source=h_source)
+    except ValueError as exc:
+        raise sec.error("reject_margin", str(exc)) from None
     sec.done()
-    return DeadZoneCompensatedPD(gains, direction, params, scale=scale)
+    if model is None:
+        raise sec.error("kind", "hybrid needs the RevNM model (the daemon's `model` key)")
+    try:
+        return hybrid.HybridController(
+            gains,
+            direction,
+            params,
+            hybrid.BacksteppingGains(k["k1"], k["k2"], k["k3"]),
+            model,  # type: ignore[arg-type]
+            joints=joints,
+            scale=scale,
+            limits=limits,
+        )
+    except hybrid.ModelMismatchError as exc:
+        raise sec.error("kind", f"the model does not fit the hybrid controller: {exc}") from None

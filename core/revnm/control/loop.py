@@ -144,6 +144,8 @@ class TickResult:
                 rec[f"u_requested.{j}"] = float(self.output.u[i])
                 for name, part in self.output.components.items():
                     rec[f"{name}.{j}"] = float(part[i])
+                for name, value in self.output.observations.items():
+                    rec[f"{name}.{j}"] = float(value[i])
             if self.limited is not None:
                 rec[f"u.{j}"] = float(self.limited.u[i])
         if self.reference is not None and self.reference.p is not None:
@@ -194,7 +196,12 @@ class ControlLoop:
 
     @classmethod
     def from_config(
-        cls, data: Section | Mapping, machine: MachineDescription, *, source: str = "<control>"
+        cls,
+        data: Section | Mapping,
+        machine: MachineDescription,
+        *,
+        source: str = "<control>",
+        model: object | None = None,
     ) -> ControlLoop:
         """Build the loop from the daemon YAML's control section.
 
@@ -205,13 +212,14 @@ class ControlLoop:
         ``start`` (:meth:`StartConfig.from_config`), ``checks`` (:meth:`CheckLimits.from_config`),
         ``estimator`` (:meth:`DerivativeEstimator.from_config`), and the keys
         ``rearm_count`` (states), ``clock_ramp`` (s), ``resume_tolerance`` (rad),
-        ``resume_ramp`` (s).
+        ``resume_ramp`` (s). ``model``: the deployed RevNM model the ``hybrid`` controller
+        needs (:class:`revnm.control.hybrid.RevnmTerms`).
         """
         sec = data if isinstance(data, Section) else Section(data, source)
         kin = Kinematics.from_machine(machine)
         joints, n, period = machine.joint_names, len(machine.joints), machine.sampling_period
         task = task_from_config(sec.section("task"), kin, joints)
-        controller = controller_from_config(sec.section("controller"), machine)
+        controller = controller_from_config(sec.section("controller"), machine, model=model)
         approach = ApproachLimits.from_config(sec.section("approach", None), joints)
         limiter = CommandLimiter.from_config(sec.section("limits", None), machine)
         start_cfg = StartConfig.from_config(sec.section("start", None))

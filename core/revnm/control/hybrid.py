@@ -1,0 +1,465 @@
+"""The hybrid controller: RevNM model inversion by backstepping (eq 16-21) plus PD, limited.
+
+Per joint, with the model's x1 = q, x2 = qd, x3 = qdd (the causal estimates it was trained
+on, :mod:`revnm.control.features`) and the reference's q, qd, qdd, qddd (x1_ref ... x3_ref'):
+
+    z1   = x1 - x1_ref                                              (eq 16)
+    z1'  = T1 + x2 - x2_ref                                         (eq 16)
+    z1'' = T2 + x3 + T1' - x3_ref                                   (from eq 18)
+    v    = x3_ref' - T2' - T1'' - R1 z1 - R2 z1' - R3 z1''          (eq 21, a jerk, rad/s^3)
+    u_inv = exp(-S) (v - T3)                                        (eq 21 = eq 15 row 3)
+    R1 = k1 k2 k3 + k1 + k3,  R2 = k1 k2 + k1 k3 + k2 k3 + 2,  R3 = k1 + k2 + k3
+
+and the command u = u_inv + PD (the hybrid framework, Fig. "hybridcontroller"), optionally
+through the dead-zone inverse of :class:`~revnm.control.controllers.DeadZoneCompensatedPD`
+(``scale``; 0 by default: the model has learned the valve as it is).
+
+Physical T1, T2 from a discrete-form model (one-period differences, ``revnm.training.form``):
+the model predicts the changes over the next period, dx1 = x1[k+1] - x1[k] and
+dx2 = x2[k+1] - x2[k], independent of u (eq 14, rows 1 and 2). Divided by the period they
+are the mean rate and acceleration over that period, so x2 + T1 := dx1 / T and
+x3 + T2 := dx2 / T: T1 and T2 are the model's corrections to the causal estimates (which lag:
+the acceleration by about 0.15 s), and T3, exp(S) map the command to the change of x3 over the
+period: dx3 / T = T3 + exp(S) u in physical units, so the inverse asks for dx3 = v T. A
+continuous-form model gives the derivatives directly.
+
+Derivatives of T (T1', T1'', T2'): by the same causal Savitzky-Golay differentiator that
+estimates x2 and x3 from q, applied to the per-tick sequences of T1 and T2 (window
+``t_window``). Why not the model's Jacobian: dT/dt = dT/dh dh/dt needs the rates of every
+column of h, among them x3' (never measured) and the pressures' rates, which would again be
+differences of measured samples, only more of them; differencing T itself costs nothing and
+is filtered like the rest of the loop. ``derivative_weight`` (0..1) scales the three terms
+(0 drops them: the law without them is still eq 21 for a model whose T1, T2 vary slowly).
+
+Limiting (paper: "limiting is necessary for the input and output data"):
+  * inputs: every column of h is clipped to the training range widened by ``input_margin``
+    (normalised units); a column beyond ``reject_margin`` outside it, a missing (NaN) column
+    or a non-finite model output makes the tick a *model fault*;
+  * output: |u_inv| beyond ``reject_command`` is a model fault; otherwise u_inv is clipped to
+    +-``command_limit``.
+On a model fault the inversion term is 0 in that same tick: PD alone answers. The first tick
+of each run of faults reports it in ``ControlOutput.fault`` (the loop tells the supervisor,
+which logs "PD takes over") and ``notes``; every faulted tick counts in the ``model_fault``
+observation (telemetry). Before the feature history is full (the first ``window`` ticks after
+a start or a lost state) the inversion term is 0 too, without a fault.
+
+Observer (paper: "this work only employs the prediction model for observation"): each tick
+the forward model predicts the next angle, q[k] + dx1 (discrete form); the next tick compares
+it with the measured angle. The residual (rad) goes to telemetry (``model_residual``); its
+exponential mean of |residual| over ``observer_time`` s above ``observer_bound`` rad raises a
+note (a warning in the daemon's log: a hydraulic fault, or a model that no longer fits), once
+per excursion (it clears below half the bound).
+
+Real-time path: :meth:`HybridController.update`. Not real-time: construction and
+:meth:`HybridController.set_model`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from revnm.control.controllers import (
+    ControlOutput,
+    DeadZoneCompensatedPD,
+    DeadZoneParams,
+    PDGains,
+)
+from revnm.control.estimation import DerivativeEstimator, Measurement
+from revnm.control.features import JOINT_CHANNELS, FeatureError, FeatureHistory, FeatureLayout
+from revnm.control.trajectory import Reference
+
+__all__ = [
+    "BacksteppingGains",
+    "HybridController",
+    "HybridLimits",
+    "JointScales",
+    "ModelMismatchError",
+    "RevnmTerms",
+    "backstepping_coefficients",
+]
+
+FloatArray = np.ndarray
+
+
+class RevnmTerms(Protocol):
+    """What the controller needs of a deployed RevNM model (the daemon's ONNX model).
+
+    ``joints``: graph order; ``meta``: the model's metadata (``inputs``, ``normalisation``,
+    ``training``: form, period, preprocessing). :meth:`terms_all`: for h per joint (physical
+    units, in joint order) the normalised T (J, 3) and S (J,). Real-time path.
+    """
+
+    joints: tuple[str, ...]
+    meta: Mapping[str, Any]
+
+    def terms_all(self, h: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray]: ...
+
+
+class ModelMismatchError(ValueError):
+    """A model whose metadata the controller cannot use (reason in the message)."""
+
+
+def _lo_span(norm: Mapping[str, Any], name: str) -> tuple[FloatArray, FloatArray]:
+    """(lo, span) of a normalised quantity as the training set's normaliser uses them."""
+    try:
+        lo = np.asarray(norm[name]["min"], dtype=float).reshape(-1)
+        hi = np.asarray(norm[name]["max"], dtype=float).reshape(-1)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelMismatchError(f"normalisation of {name!r} missing or malformed: {exc}") from None
+    span = hi - lo
+    return lo, np.where(span != 0, span, 1.0)
+
+
+@dataclass(frozen=True)
+class JointScales:
+    """Min-max normalisation of one joint's model quantities (physical = lo + span * n)."""
+
+    h_lo: FloatArray
+    h_span: FloatArray
+    x_lo: FloatArray  #: (3,) x1, x2, x3
+    x_span: FloatArray
+    dx_lo: FloatArray  #: (3,)
+    dx_span: FloatArray
+    u_lo: float
+    u_span: float
+
+    @classmethod
+    def from_meta(cls, meta: Mapping[str, Any], joint: str) -> JointScales:
+        norm = meta.get("normalisation", {})
+        h = _lo_span(norm, f"{joint}.h")
+        x = _lo_span(norm, f"{joint}.x")
+        dx = _lo_span(norm, f"{joint}.dx")
+        u = _lo_span(norm, f"{joint}.u")
+        if x[0].size != 3 or dx[0].size != 3 or u[0].size != 1:
+            raise ModelMismatchError(f"normalisation of joint {joint!r} has the wrong widths")
+        return cls(h[0], h[1], x[0], x[1], dx[0], dx[1], float(u[0][0]), float(u[1][0]))
+
+    def changes(self, t: FloatArray, x2: float, x3: float) -> tuple[float, float]:
+        """Eq 14 rows 1-2 in physical units: the predicted dx1, dx2 (normalised T)."""
+        n2 = (x2 - self.x_lo[1]) / self.x_span[1]
+        n3 = (x3 - self.x_lo[2]) / self.x_span[2]
+        return (
+            float(self.dx_lo[0] + self.dx_span[0] * (t[0] + n2)),
+            float(self.dx_lo[1] + self.dx_span[1] * (t[1] + n3)),
+        )
+
+    def command(self, t3: float, s: float, dx3: float) -> float:
+        """Eq 15 row 3 in physical units: the u whose predicted dx3 is ``dx3``."""
+        n = (dx3 - self.dx_lo[2]) / self.dx_span[2]
+        return self.u_lo + self.u_span * math.exp(-s) * (n - t3)
+
+
+@dataclass(frozen=True)
+class BacksteppingGains:
+    """k1, k2, k3 per joint (1/s; eq 17, 19, 21: each > 0 for stability, the issue's range
+    > 0.5)."""
+
+    k1: FloatArray
+    k2: FloatArray
+    k3: FloatArray
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "k2", "k3"):
+            value = np.asarray(getattr(self, name), dtype=float)
+            if np.any(~np.isfinite(value)) or np.any(value <= 0.5):
+                raise ValueError(f"backstepping gain {name} must be finite and > 0.5, got {value}")
+            object.__setattr__(self, name, value)
+
+
+def backstepping_coefficients(g: BacksteppingGains) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(R1 1/s^3, R2 1/s^2, R3 1/s) of eq 21."""
+    k1, k2, k3 = g.k1, g.k2, g.k3
+    return (
+        k1 * k2 * k3 + k1 + k3,
+        k1 * k2 + k1 * k3 + k2 * k3 + 2.0,
+        k1 + k2 + k3,
+    )
+
+
+@dataclass(frozen=True)
+class HybridLimits:
+    """Limiting of the model's inputs and output; observer settings (module docstring).
+
+    input_margin, reject_margin: normalised units beyond [0, 1]; command_limit,
+    reject_command: valve command units; derivative_weight: 0..1; t_window: samples;
+    observer_bound: rad; observer_time: s.
+    """
+
+    input_margin: float = 0.05
+    reject_margin: float = 0.5
+    command_limit: float = 1.0
+    reject_command: float = 5.0
+    derivative_weight: float = 1.0
+    t_window: int = 7
+    observer_bound: float = 0.01
+    observer_time: float = 1.0
+    h_source: str = "state"
+    inversion_share: float = 1.0
+    smoothing_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.input_margin <= self.reject_margin:
+            raise ValueError("need 0 <= input_margin <= reject_margin")
+        if not 0.0 < self.command_limit <= self.reject_command:
+            raise ValueError("need 0 < command_limit <= reject_command")
+        if not 0.0 <= self.derivative_weight <= 1.0:
+            raise ValueError("derivative_weight must be in [0, 1]")
+        if self.t_window < 3 or self.observer_bound <= 0.0 or self.observer_time <= 0.0:
+            raise ValueError("need t_window >= 3, observer_bound > 0, observer_time > 0")
+        if self.h_source not in ("state", "reference"):
+            raise ValueError("h_source must be 'state' or 'reference'")
+        if not 0.0 <= self.inversion_share <= 1.0 or self.smoothing_time < 0.0:
+            raise ValueError("need 0 <= inversion_share <= 1 and smoothing_time >= 0")
+
+
+class HybridController(DeadZoneCompensatedPD):
+    """Model inversion (eq 16-21) + PD (+ optional dead-zone inverse); see the module docstring.
+
+    Components (they add up to u): ``proportional``, ``derivative``, ``feedforward``,
+    ``inversion``, ``compensation``. Observations (telemetry, per joint): ``model_residual``
+    (rad), ``model_fault`` (1 on a faulted tick).
+    """
+
+    component_names = (*DeadZoneCompensatedPD.component_names[:3], "inversion", "compensation")
+    observation_names = ("model_residual", "model_fault")
+
+    def __init__(
+        self,
+        gains: PDGains,
+        direction: FloatArray,
+        params: DeadZoneParams,
+        backstepping: BacksteppingGains,
+        model: RevnmTerms,
+        *,
+        joints: Sequence[str],
+        scale: float | FloatArray = 0.0,
+        limits: HybridLimits | None = None,
+    ) -> None:
+        super().__init__(gains, direction, params, scale=scale)
+        self.backstepping = backstepping
+        self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)
+        self.limits = limits or HybridLimits()
+        self.joints = tuple(joints)
+        self.fault_ticks = 0
+        self.set_model(model)
+
+    # --- model (not real-time) -------------------------------------------------------------
+
+    def set_model(self, model: RevnmTerms) -> None:
+        """Use ``model`` from the next tick on (after a deploy); raises :class:`ModelMismatchError`
+        and keeps the previous model when its metadata do not fit. Not real-time."""
+        meta = model.meta
+        if tuple(model.joints) != self.joints:
+            raise ModelMismatchError(f"model joints {model.joints} != machine joints {self.joints}")
+        training = meta.get("training", {})
+        form = training.get("form")
+        if form not in ("discrete", "continuous"):
+            raise ModelMismatchError(f"model training form {form!r} is not discrete or continuous")
+        period = float(training.get("period", math.nan))
+        if not period > 0.0:
+            raise ModelMismatchError(f"model training period {period!r} s is not positive")
+        pre = training.get("preprocessing", {})
+        try:
+            layouts = [FeatureLayout.parse(meta["inputs"][j], self.joints) for j in self.joints]
+        except (KeyError, TypeError) as exc:
+            raise ModelMismatchError(f"model inputs missing: {exc}") from None
+        except FeatureError as exc:
+            raise ModelMismatchError(str(exc)) from None
+        scales = [JointScales.from_meta(meta, j) for j in self.joints]
+        for j, lay, sc in zip(self.joints, layouts, scales, strict=True):
+            if sc.h_lo.size != len(lay.names):
+                raise ModelMismatchError(f"normalisation of {j}.h has {sc.h_lo.size} columns")
+        window, degree = int(pre.get("estimator_window", 7)), int(pre.get("estimator_degree", 2))
+        history = FeatureHistory(layouts, period=period, window=window, degree=degree)
+        ref_history = FeatureHistory(layouts, period=period, window=window, degree=degree)
+        # all checks passed: swap
+        self.model = model
+        self.form = form
+        self.model_period = period
+        self.layouts = layouts
+        self.scales = scales
+        self.history = history
+        self.ref_history = ref_history
+        lim = self.limits
+        self._h_lo = [sc.h_lo - lim.input_margin * sc.h_span for sc in scales]
+        self._h_hi = [sc.h_lo + (1.0 + lim.input_margin) * sc.h_span for sc in scales]
+        self._h_rej_lo = [sc.h_lo - lim.reject_margin * sc.h_span for sc in scales]
+        self._h_rej_hi = [sc.h_lo + (1.0 + lim.reject_margin) * sc.h_span for sc in scales]
+        n = len(self.joints)
+        self._t_estimator = DerivativeEstimator(2 * n, period=period, window=lim.t_window)
+        self.reset()
+
+    # --- control ---------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        self.history.reset()
+        self.ref_history.reset()
+        self._u_inv = np.zeros(len(self.joints))
+        self._t_estimator.reset()
+        n = len(self.joints)
+        self._predicted_q = np.full(n, np.nan)
+        self._residual_mean = np.zeros(n)
+        self._warned = np.zeros(n, dtype=bool)
+        self._in_fault = False
+
+    def update(
+        self,
+        reference: Reference,
+        measurement: Measurement,
+        dt: float,
+        *,
+        hold_integrators: bool = False,
+    ) -> ControlOutput:
+        """Real-time path."""
+        m = measurement
+        parts = self._pd(reference, m)
+        notes: list[str] = []
+        residual = self._observe(m, dt, notes)
+        inversion, fault = self._inversion(reference, m)
+        fault_flag = np.zeros(len(self.joints))
+        reported = None
+        if fault is not None:
+            self.fault_ticks += 1
+            fault_flag[:] = 1.0
+            inversion = np.zeros(len(self.joints))
+            if not self._in_fault:
+                reported = fault
+                notes.append(f"model fault, PD alone: {fault}")
+            self._in_fault = True
+        else:
+            self._in_fault = False
+        parts["inversion"] = inversion
+        v = parts["proportional"] + parts["derivative"] + parts["feedforward"] + inversion
+        u = self._output(v, parts)
+        return ControlOutput(
+            u,
+            parts,
+            reported,
+            observations={"model_residual": residual, "model_fault": fault_flag},
+            notes=tuple(notes),
+        )
+
+    def _observe(self, m: Measurement, dt: float, notes: list[str]) -> FloatArray:
+        """The residual of last tick's one-period prediction of q (rad); NaN when there is
+        none (no prediction, or the tick is not one period after it)."""
+        lim = self.limits
+        residual = m.q - self._predicted_q
+        if abs(dt - self.model_period) > 0.25 * self.model_period:
+            residual = np.full_like(residual, np.nan)
+        self._predicted_q = np.full(len(self.joints), np.nan)
+        alpha = min(1.0, dt / lim.observer_time)
+        for i, r in enumerate(residual):
+            if not math.isfinite(r):
+                continue
+            self._residual_mean[i] += alpha * (abs(r) - self._residual_mean[i])
+            mean = self._residual_mean[i]
+            if mean > lim.observer_bound and not self._warned[i]:
+                self._warned[i] = True
+                notes.append(
+                    f"model residual {self.joints[i]}: mean |q - q_predicted| {mean:.4f} rad "
+                    f"over {lim.observer_time:g} s > {lim.observer_bound:g} rad"
+                )
+            elif mean < 0.5 * lim.observer_bound:
+                self._warned[i] = False
+        return residual
+
+    def _model_inputs(self, history: FeatureHistory) -> tuple[list[FloatArray], str | None]:
+        """h per joint clipped to the training range, or the reason they are unusable."""
+        hs: list[FloatArray] = []
+        for i, joint in enumerate(self.joints):
+            h = history.gather(i)
+            bad = ~np.isfinite(h)
+            if bad.any():
+                return hs, f"{joint}: input {self.layouts[i].names[np.flatnonzero(bad)[0]]} missing"
+            bad = (h < self._h_rej_lo[i]) | (h > self._h_rej_hi[i])
+            if bad.any():
+                name = self.layouts[i].names[np.flatnonzero(bad)[0]]
+                return hs, f"{joint}: input {name} out of range"
+            hs.append(np.clip(h, self._h_lo[i], self._h_hi[i]))
+        return hs, None
+
+    def _predict(self, history: FeatureHistory) -> tuple[Any, str | None]:
+        """(T (J, 3), S (J,), x2, x3, dx1, dx2) at the history's newest sample, physical units
+        except T and S; or None and the reason the model could not be used."""
+        hs, fault = self._model_inputs(history)
+        if fault is not None:
+            return None, fault
+        try:
+            t, s = self.model.terms_all(hs)
+        except Exception as exc:  # any model error: PD answers, the tick goes on
+            return None, f"model error: {type(exc).__name__}: {exc}"
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+            return None, "model output not finite"
+        n = len(self.joints)
+        per = len(JOINT_CHANNELS)  # the history row: x1, x2, x3, ... per joint
+        row = history.newest
+        x2, x3 = row[1 : per * n : per].copy(), row[2 : per * n : per].copy()
+        d1, d2 = np.empty(n), np.empty(n)
+        for i in range(n):
+            d1[i], d2[i] = self.scales[i].changes(t[i], float(x2[i]), float(x3[i]))
+        return (t, s, x2, x3, d1, d2), None
+
+    def _inversion(self, ref: Reference, m: Measurement) -> tuple[FloatArray, str | None]:
+        """u_inv per joint (valve units) and None, or zeros and the fault's reason."""
+        n = len(self.joints)
+        zero = np.zeros(n)
+        lim = self.limits
+        self.history.push(m)
+        on_reference = lim.h_source == "reference"
+        if on_reference:  # the model along the reference: x1 = q_ref, the rest as measured
+            self.ref_history.push(
+                Measurement(
+                    t=m.t,
+                    q=ref.q,
+                    qd=ref.qd,
+                    qdd=ref.qdd,
+                    u_applied=self._u_inv,
+                    pressures=m.pressures,
+                    supply_pressure=m.supply_pressure,
+                    displacement=m.displacement,
+                )
+            )
+        if not self.history.ready or (on_reference and not self.ref_history.ready):
+            return zero, None
+        state, fault = self._predict(self.history)
+        if fault is not None:
+            return zero, fault
+        per_period = self.form == "discrete"
+        self._predicted_q = m.q + (state[4] if per_period else state[4] * self.model_period)
+        if on_reference:
+            used, fault = self._predict(self.ref_history)
+            if fault is not None:
+                return zero, fault
+            x1 = ref.q
+        else:
+            used, x1 = state, m.q
+        t, s, x2, x3, d1, d2 = used
+        step = self.model_period if per_period else 1.0
+        rate, accel = d1 / step, d2 / step
+        t1, t2 = rate - x2, accel - x3
+        d_first, d_second = self._t_estimator.update(m.t, np.concatenate([t1, t2]))
+        w = lim.derivative_weight
+        t1_dot, t1_ddot, t2_dot = w * d_first[:n], w * d_second[:n], w * d_first[n:]
+        z1 = x1 - ref.q  # eq 16
+        z1_dot = rate - ref.qd  # = T1 + x2 - x2_ref
+        z1_ddot = accel + t1_dot - ref.qdd  # = T2 + x3 + T1' - x3_ref
+        jerk = ref.qddd - t2_dot - t1_ddot - self.r1 * z1 - self.r2 * z1_dot - self.r3 * z1_ddot
+        u = np.empty(n)
+        for i in range(n):  # eq 21
+            u[i] = self.scales[i].command(float(t[i, 2]), float(s[i]), float(jerk[i] * step))
+        if not np.all(np.isfinite(u)):
+            return zero, "model command not finite"
+        if np.any(np.abs(u) > lim.reject_command):
+            i = int(np.argmax(np.abs(u)))
+            return zero, f"{self.joints[i]}: model command {u[i]:.2f} beyond +-{lim.reject_command}"
+        u = np.clip(u, -lim.command_limit, lim.command_limit)
+        if lim.smoothing_time > 0.0:  # first-order low-pass: the one-period inverse is deadbeat
+            a = self.model_period / (lim.smoothing_time + self.model_period)
+            u = self._u_inv + a * (u - self._u_inv)
+        self._u_inv = u
+        return lim.inversion_share * u, None
