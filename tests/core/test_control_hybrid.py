@@ -73,6 +73,7 @@ class ChainModel:
 
 
 def hybrid(model: ChainModel, k: float = 2.0, kp: float = 0.0, **limits) -> HybridController:
+    limits.setdefault("h_source", "state")
     gains = PDGains(np.full(2, kp), np.zeros(2))
     dz = DeadZoneParams(np.zeros((2, 2)), np.zeros(2), np.full(2, 0.05))
     return HybridController(
@@ -146,6 +147,26 @@ def test_exact_model_tracks_far_better_than_the_same_pd_alone() -> None:
     pd_rms = np.sqrt(np.mean(pd_errors[late] ** 2, axis=0))
     assert np.all(rms < 0.01), rms  # rad, on a 0.2 rad, 1 rad/s sine
     assert np.all(rms < 0.2 * pd_rms), (rms, pd_rms)
+
+
+def test_on_the_reference_eq21_is_a_feedforward_and_the_state_only_feeds_the_observer() -> None:
+    """h_source=reference: the model sees the reference (x1 = q_ref), so the inversion term
+    is the same whatever the machine does; the measured state goes to the observer."""
+    outs = {}
+    for offset in (0.0, 0.05):
+        model = ChainModel()
+        c = hybrid(model, kp=1.0, h_source="reference")
+        for k in range(12):
+            ref = reference(k * T)
+            out = c.update(ref, measurement(k * T, ref.q + offset), T)
+        outs[offset] = out
+        state_h, ref_h = model.calls[-2], model.calls[-1]  # observer first, then inversion
+        np.testing.assert_allclose(ref_h[0][0], ref.q[0])
+        np.testing.assert_allclose(state_h[0][0], ref.q[0] + offset)
+    np.testing.assert_allclose(
+        outs[0.0].components["inversion"], outs[0.05].components["inversion"], atol=1e-12
+    )
+    assert not np.allclose(outs[0.0].u, outs[0.05].u)  # the PD answers the offset
 
 
 def test_a_wrong_gain_still_converges_through_the_feedback() -> None:

@@ -24,6 +24,7 @@ from revnm_tools.dataset import (
 from revnm_tools.excitation import generate
 
 DT = 0.05
+FULL = StateSet(pressures="own", pump=True, command_lags=2)  # every kind of channel
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,7 @@ def recordings() -> list[Recording]:
 
 @pytest.fixture(scope="module")
 def training_set(recordings: list[Recording]) -> TrainingSet:
-    return build_training_set(recordings, seed=0)
+    return build_training_set(recordings, seed=0, state_set=FULL)
 
 
 def test_from_excitation_gives_finite_features_of_documented_shapes(
@@ -93,7 +94,7 @@ def test_inputs_are_causal_and_built_as_the_controller_builds_them(
     np.testing.assert_array_equal(a.channels()[:cut], b.channels()[:cut])
     assert not np.allclose(a.xf[cut - 5 : cut], b.xf[cut - 5 : cut])  # targets look ahead
     # online: one measurement per sample, the cab reporting the command of the period before
-    state_set = StateSet()
+    state_set = FULL
     layouts = [state_set.layout(rec.joints, j) for j in range(2)]
     history = FeatureHistory(layouts, period=DT)
     channels = a.channels()
@@ -310,8 +311,8 @@ def test_hash_changes_with_the_data_and_npz_round_trips(
         displacement=changed[2].displacement,
         name=changed[2].name,
     )
-    assert build_training_set(changed, seed=0).content_hash != ts.content_hash
-    other_form = build_training_set(recordings, seed=0, form="discrete")
+    assert build_training_set(changed, seed=0, state_set=FULL).content_hash != ts.content_hash
+    other_form = build_training_set(recordings, seed=0, form="discrete", state_set=FULL)
     assert other_form.content_hash != ts.content_hash
     path = tmp_path / "set.npz"
     ts.save_npz(path)
@@ -320,3 +321,10 @@ def test_hash_changes_with_the_data_and_npz_round_trips(
     assert back.meta == ts.meta
     np.testing.assert_array_equal(back.data["test"]["arm"]["h"], ts.data["test"]["arm"]["h"])
     assert back.normaliser.to_dict() == ts.normaliser.to_dict()
+
+
+def test_the_default_state_set_is_the_motion_set() -> None:
+    names = StateSet().names(("boom", "arm"), 0)
+    assert len(names) == 12
+    assert names[-3:] == ("arm.x1[k]", "arm.x2[k]", "arm.x3[k]")
+    assert not [n for n in names if ".u[" in n or "p_" in n or "supply" in n]

@@ -417,16 +417,26 @@ class StateSet:
     The column names follow :mod:`revnm.control.features`, which also gathers them, offline
     here and on line in the controller.
     The paper's Δt is not included: the sampling period is constant.
-    Default: two past periods of the own states (the valve/pump lag spans about 0.1 s), the
-    other joint's current states (coupling through the linkage and the shared pump), own
-    pressures and the pump, and the last two commands (valve dynamics and the cab's latency).
+    Default (the *motion* set, 12 columns): two past periods of the own states (the valve and
+    pump lag spans about 0.1 s) and the other joint's current states (coupling through the
+    linkage and the shared pump); no pressures, pump channels or past commands. Why, measured
+    (300 excitation runs, 90 s of training each, targets at 2.5 Hz): the *full* set (plus own
+    pressures, the pump and two past commands, 18 columns) predicts better, eta 0.86 / 0.82
+    (boom / arm) against 0.64 / 0.63 and R^2 of dx3 0.81 against 0.12 to 0.40, but the inverse
+    of a model that knows the last commands is incremental (u_k = u_k-1 + a correction: the
+    pressures and past commands carry the spool's state), so every model error integrates in
+    the command, and the hybrid controller on the simulation circle chattered between the
+    valve limits (18 / 10 cm trajectory / path RMSE, against 9 / 2.7 cm for PD with
+    compensation). The motion set gives a static inverse, u = f(motion, desired jerk): the
+    feedforward the hybrid controller needs; with it the same test gave 3.2 / 1.8 cm. See
+    :mod:`revnm.control.hybrid`.
     """
 
     own_lags: int = 2
     other_lags: int | None = 0
-    pressures: Literal["none", "own", "all"] = "own"
-    pump: bool = True
-    command_lags: int = 2
+    pressures: Literal["none", "own", "all"] = "none"
+    pump: bool = False
+    command_lags: int = 0
     other_commands: bool = False
 
     @property

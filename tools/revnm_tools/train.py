@@ -408,9 +408,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--form", choices=("continuous", "discrete"), default="discrete")
     ap.add_argument("--own-lags", type=int, default=2)
     ap.add_argument("--other-lags", type=int, default=0, help="-1: no other-joint states")
-    ap.add_argument("--pressures", choices=("none", "own", "all"), default="own")
-    ap.add_argument("--no-pump", action="store_true")
-    ap.add_argument("--command-lags", type=int, default=2)
+    ap.add_argument("--pressures", choices=("none", "own", "all"), default="none")
+    ap.add_argument("--pump", action="store_true", help="add supply pressure, displacement")
+    ap.add_argument("--command-lags", type=int, default=0)
     ap.add_argument(
         "--cutoff", type=float, default=Preprocessing().cutoff_hz, help="target low-pass, Hz"
     )
@@ -448,7 +448,7 @@ def main(argv: list[str] | None = None) -> None:
         own_lags=a.own_lags,
         other_lags=None if a.other_lags < 0 else a.other_lags,
         pressures=a.pressures,
-        pump=not a.no_pump,
+        pump=a.pump,
         command_lags=a.command_lags,
     )
     directions = joint_directions(Kinematics.from_machine(machine))

@@ -12,7 +12,24 @@ on, :mod:`revnm.control.features`) and the reference's q, qd, qdd, qddd (x1_ref 
 
 and the command u = u_inv + PD (the hybrid framework, Fig. "hybridcontroller"), optionally
 through the dead-zone inverse of :class:`~revnm.control.controllers.DeadZoneCompensatedPD`
-(``scale``; 0 by default: the model has learned the valve as it is).
+(``scale``; 0 by default).
+
+Where the law is evaluated (``h_source``):
+  * ``reference`` (default): x1, x2, x3 and h are those of the *reference* (its angles, with
+    x2, x3 from the same causal estimator, so h is built as in training), pressures and pump
+    as measured. Then z1 = 0 and eq 21 is the model's inverse of the desired motion, a
+    feedforward, and the PD closes the loop on the measured error: the paper's division of
+    labour ("PD ... for rapid convergence when the tracking error is large ... model inversion
+    ... more precise compensation for the nonlinear dynamics").
+  * ``state``: eq 21 on the measured state, the z terms feeding back through the model.
+Why the default: at 20 Hz the command acts on x3 only after the spool lag (30 ms), the
+cab's 5 ms and the pump, while the one-period inverse asks for the whole jerk correction in
+the next period (a deadbeat law). On the measured state that loop chattered between the
+valve limits on the emulated 39 t machine (simulation circle, in-process: 19-29 cm
+trajectory / 12-16 cm path RMSE for k = 0.6-1.5, against 9.1 / 2.7 cm for PD with dead-zone
+compensation); on the reference, with the same model, 3.2 / 1.6 cm. ``smoothing_time`` (a
+first-order low-pass) and ``inversion_share`` soften the state form but did not make it beat
+the baseline.
 
 Physical T1, T2 from a discrete-form model (one-period differences, ``revnm.training.form``):
 the model predicts the changes over the next period, dx1 = x1[k+1] - x1[k] and
@@ -187,7 +204,10 @@ class HybridLimits:
 
     input_margin, reject_margin: normalised units beyond [0, 1]; command_limit,
     reject_command: valve command units; derivative_weight: 0..1; t_window: samples;
-    observer_bound: rad; observer_time: s.
+    observer_bound: rad; observer_time: s; h_source: ``reference`` (eq 21 evaluated on the
+    reference: feedforward, the default) or ``state`` (on the measured state);
+    inversion_share: 0..1, the share of u_inv in the command; smoothing_time: s, a first-order
+    low-pass on u_inv (0: none).
     """
 
     input_margin: float = 0.05
@@ -198,7 +218,7 @@ class HybridLimits:
     t_window: int = 7
     observer_bound: float = 0.01
     observer_time: float = 1.0
-    h_source: str = "state"
+    h_source: str = "reference"
     inversion_share: float = 1.0
     smoothing_time: float = 0.0
 

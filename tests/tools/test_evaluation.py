@@ -1,0 +1,138 @@
+"""The Table 2 evaluation: eq 33 on synthetic data with known answers, the boom-start rule,
+the fair search, and one real closed-loop run (revnm-hil + revnm-daemon on loopback)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from revnm.config import ConfigError
+from revnm_tools import evaluation as ev
+from revnm_tools import tuning
+
+
+def _circle(n: int, center=(0.0, 0.0), radius=1.0, phase=0.0) -> np.ndarray:
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False) + phase
+    return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)], -1)
+
+
+def test_offset_circle_path_and_trajectory() -> None:
+    """A circle of the same radius shifted by d: trajectory error d everywhere; path error
+    |d cos(angle)| to first order (the nearest point), whose RMS is d / sqrt(2)."""
+    d = 0.01
+    ref = _circle(2000)
+    p = ref + np.array([d, 0.0])
+    closed = np.vstack([ref, ref[:1]])
+    assert ev.rmse_trajectory(p, ref) == pytest.approx(d, rel=1e-9)
+    assert ev.rmse_path(p, closed) == pytest.approx(d / math.sqrt(2), rel=1e-3)
+
+
+def test_concentric_circle_path_error_is_radial() -> None:
+    ref = _circle(4000)
+    p = _circle(300, radius=1.05, phase=0.001)
+    assert ev.rmse_path(p, np.vstack([ref, ref[:1]])) == pytest.approx(0.05, abs=1e-5)
+
+
+def test_time_shifted_reference() -> None:
+    """On the path but late by dt: path error ~0, trajectory error the chord 2 r sin(w dt / 2)."""
+    w, dt, t = 0.2 * np.pi, 0.5, np.linspace(0, 10, 400)
+    ref = np.stack([np.cos(w * t), np.sin(w * t)], -1)
+    p = np.stack([np.cos(w * (t - dt)), np.sin(w * (t - dt))], -1)
+    dense = _circle(20000)
+    assert ev.rmse_path(p, np.vstack([dense, dense[:1]])) < 1e-6
+    assert ev.rmse_trajectory(p, ref) == pytest.approx(2 * math.sin(w * dt / 2), rel=1e-9)
+
+
+def test_polyline_distance_uses_segments_not_vertices() -> None:
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    pts = np.array([[5.0, 0.3], [-1.0, 0.0], [12.0, 2.5], [11.0, 7.0], [10.0, 0.0]])
+    expected = [0.3, 1.0, 2.0, math.hypot(1.0, 2.0), 0.0]
+    np.testing.assert_allclose(ev.polyline_distance(pts, line), expected, atol=1e-12)
+
+
+def test_motion_start_ignores_noise_and_finds_the_first_move() -> None:
+    rng = np.random.default_rng(1)
+    quantum = ev.ANGLE_QUANTUM
+    still = 0.1 + np.round(rng.normal(0.0, 2 * quantum, 60) / quantum) * quantum
+    assert ev.motion_start(still, quantum) is None  # 2 quanta of noise never start it
+    ramp = np.concatenate([still, 0.1 + 0.002 * np.arange(1, 41)])
+    # the first sample beyond 8 quanta (1.4 mrad) from the median start: 0.1 + 0.002 at 60
+    assert ev.motion_start(ramp, quantum) == 60
+    assert ev.motion_start(np.array([]), quantum) is None
+
+
+def test_every_path_is_a_valid_task() -> None:
+    for name, cfg in ev.PATHS.items():
+        task = ev.build_task(cfg)
+        assert math.isfinite(task.duration), name
+        ref = ev.reference_path(task)
+        assert ref.shape[1] == 2 and np.all(np.isfinite(ref))
+    with pytest.raises(ConfigError):
+        ev.build_task({"kind": "line", "start": [30.0, 0.0], "end": [7.0, 0.0], "duration": 5})
+
+
+def test_reference_path_of_the_simulation_circle() -> None:
+    ref = ev.reference_path(ev.build_task(ev.PATHS["simulation_circle"]))
+    radius = np.linalg.norm(ref - np.array([6.80, -2.12]), axis=1)
+    np.testing.assert_allclose(radius, 1.0, atol=1e-9)
+    assert np.max(np.linalg.norm(np.diff(ref, axis=0), axis=1)) < 0.004  # dense: < 4 mm
+
+
+def test_search_spends_exactly_the_budget_and_refines() -> None:
+    """On a quadratic bowl the search uses the whole budget and ends near the minimum; an
+    objective that always fails stops after the Sobol points and returns inf."""
+    target = np.array([0.3, 0.7])
+
+    def bowl(points):
+        return [{"score": float(np.sum((x - target) ** 2))} for x in points]
+
+    log = tuning.search(bowl, 2, 60, seed=0, base=np.array([0.5, 0.5]))
+    assert len(log) == 60 and log[0]["phase"] == "base"
+    assert min(e["score"] for e in log) < 0.003
+    fails = tuning.search(lambda pts: [{"score": math.inf} for _ in pts], 2, 60, 0, None)
+    assert len(fails) == tuning.SOBOL_POINTS and all(math.isinf(e["score"]) for e in fails)
+
+
+def test_parameter_boxes_contain_the_shipped_gains() -> None:
+    for kind, params in tuning.BOXES.items():
+        section = tuning.controller_section(
+            kind, params, tuning.unit_point(params, tuning.BASES[kind])
+        )
+        for p in params:
+            if "." in p.key:
+                name, joint = p.key.split(".")
+                shipped = tuning.BASES[kind][name]["boom" if joint == "*" else joint]
+                tuned = section[name]["boom" if joint == "*" else joint]
+            else:  # one number for the controller
+                shipped, tuned = tuning.BASES[kind][p.key], section[p.key]
+            assert p.low < shipped < p.high or (not p.log and p.low <= shipped <= p.high)
+            assert tuned == pytest.approx(shipped, rel=1e-5)
+
+
+def test_end_to_end_short_line_with_pd(tmp_path: Path) -> None:
+    """Real processes: a 4 s line with the shipped PD gains; report files and sane numbers."""
+    controller = tmp_path / "pd.yaml"
+    controller.write_text(yaml.safe_dump({"name": "pd", "controller": tuning.BASES["pd"]}))
+    ev.PATHS["short_line"] = {"kind": "line", "start": [7.6, -1.6], "end": [6.4, -2.6],
+                              "duration": 4.0}  # fmt: skip
+    try:
+        out = tmp_path / "out"
+        code = ev.main(["--controllers", str(controller), "--paths", "short_line",
+                        "--out", str(out)])  # fmt: skip
+    finally:
+        del ev.PATHS["short_line"]
+    assert code == 0
+    report = json.loads((out / "report.json").read_text())
+    (run,) = report["runs"]
+    assert run["ok"] and run["final_state"] == "done"
+    m = run["metrics"]
+    assert 0.0 < m["path"] <= m["trajectory"] < 0.5  # m; the nearest point is never farther
+    assert m["rows"] > 40 and m["holds"] == 0 and 0.0 <= m["start_delay"] < 3.0
+    assert "short_line" in (out / "table.md").read_text()
+    for fig in ("joints", "cartesian", "input"):
+        assert (out / f"{fig}-short_line.png").stat().st_size > 1000

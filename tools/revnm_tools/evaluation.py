@@ -1,0 +1,703 @@
+"""The paper's Table 2 on the bench rig: every controller on every path, RMSE of eq 33.
+
+For each controller x path (x network condition) a :class:`ClosedLoopSession` (real
+``revnm-hil`` and ``revnm-daemon`` processes on loopback) runs the task to ``done``; the
+daemon's telemetry then gives the measured joints (arm tip by forward kinematics) and the
+reference of every tick.
+
+Metrics (eq 33), arm-tip positions in m:
+
+- ``trajectory`` = sqrt(mean_t ||p_t - p_ref_t||^2): against the reference the daemon published
+  at that tick (its trajectory clock, so the swashplate-start pause is shared by every
+  controller; the time it held the reference back is reported as ``clock_lag_s``);
+- ``path`` = sqrt(mean_t d(p_t, P)^2), d the distance to the nearest point of the reference
+  path P: the task's reference tip densely sampled (every :data:`PATH_STEP` s of task time)
+  as a polyline, so any path works, not only circles.
+
+Counted rows ("the moment the boom starts moving", paper, Experiments): the task's own rows,
+never the approach the daemon plans first from wherever the machine stands. The plan the daemon
+followed is rebuilt exactly (:func:`revnm.control.trajectory.with_approach` from the joints
+measured on the first RUNNING row, the same approach limits), so a row's task time is
+``tau - T_approach``; each reconstructed reference is checked against the telemetry's
+``p_ref`` (to 1 mm) so a change of the daemon's planning cannot go unnoticed. From the task
+start, counting begins at the first row where the measured boom angle differs from its value
+at the task start (median of the first :data:`BASELINE_ROWS` task rows) by more than
+``N = `` :data:`START_QUANTA` inclinometer quanta (8 x 0.01 deg = 1.4 mrad: 4 noise standard
+deviations of the 0.02 deg sensor, so noise never starts it) -- this leaves out the
+swashplate start phase like the paper; if the boom never moves that much (a pure arm path),
+any joint counts. Counting ends with the last RUNNING row (the task finished: ``done``).
+After a hold (network trouble) the daemon re-plans; rows of a later RUNNING stint count only
+where their reference lies on the reference path (within 1 mm) -- rare, and reported as
+``holds``.
+
+Outputs (``--out DIR``): ``report.json`` (every number, the daemon configs and scenario used,
+the command line, versions), ``table.md`` (Table 2 per path), ``joints-<path>.png`` (reference
+and measured q per joint, error on a second axis), ``cartesian-<path>.png`` (reference path vs
+each controller), ``input-<path>.png`` (valve command u per joint, swashplate start phase
+shaded), and per run its folder with the telemetry, the HIL record and the daemon config.
+
+Usage:
+  tools/evaluate.py [--controllers pd pd_compensated hybrid] [--paths simulation_circle ...]
+                    [--faults none net5] [--pacing lockstep|realtime] [--out DIR] [--jobs 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import datetime as dt
+import json
+import math
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from revnm.config import Section
+from revnm.control.trajectory import (
+    ApproachLimits,
+    Trajectory,
+    task_from_config,
+    with_approach,
+)
+from revnm.control.trajectory import Sequence as PlanSequence
+from revnm.kinematics import Kinematics
+from revnm.machine import load_machine
+from revnm_tools.closed_loop import ClosedLoopSession, read_telemetry
+
+MACHINE = load_machine()
+KIN = Kinematics.from_machine(MACHINE)
+JOINTS: tuple[str, ...] = tuple(MACHINE.joint_names)
+TUNED_DIR = Path(__file__).parents[2] / "daemon/revnm_daemon/configs/tuned"
+"""Tuned controller files written by :mod:`revnm_tools.tuning` (one ``<name>.yaml`` each)."""
+SCENARIOS = Path(__file__).parent / "scenarios"
+FAULTS: dict[str, Path | None] = {"none": None, "net5": SCENARIOS / "net5.yaml"}
+"""Network conditions: none, or 5 % loss and 10 +- 5 ms jitter both ways (HIL scenario)."""
+
+ANGLE_QUANTUM = float(MACHINE.require_plant().sensors.angle_quantum)
+"""rad: the inclinometer's quantisation (machine description)."""
+PATH_STEP = 0.005
+"""s of task time between reference-path samples (a chord of at most 3 mm on the circles)."""
+START_QUANTA = 8
+"""Inclinometer quanta the boom must move before counting starts (see the module doc)."""
+BASELINE_ROWS = 5
+ON_PATH_TOLERANCE = 1e-3
+"""m: a telemetry reference this close to the reconstructed one (or the path) is on the task."""
+MIN_ROWS = 40
+"""Fewer counted rows (2 s) than this: nothing to evaluate."""
+
+PATHS: dict[str, dict[str, Any]] = {
+    # the paper's co-simulation circle, as shipped (2 laps of 10 s, 2 s ramps)
+    "simulation_circle": {"kind": "circle", "preset": "simulation", "laps": 2},
+    # the paper's experiment circle (eq 33 text; 20 s per lap, high in the workspace)
+    "experiment_circle": {"kind": "circle", "preset": "experiment", "laps": 1},
+    # a straight stroke, far-high to near-low, rest to rest in 6 s (peak 0.85 m/s)
+    "line": {"kind": "line", "start": [7.9, -1.3], "end": [5.7, -2.9], "duration": 6.0},
+    # a digging pass: penetrate, drag towards the machine, lift out (clamped cubic spline)
+    "dig": {
+        "kind": "cartesian_spline",
+        "waypoints": [
+            {"t": 0.0, "p": [8.0, -1.0]},
+            {"t": 3.0, "p": [7.6, -2.7]},
+            {"t": 7.0, "p": [6.2, -3.0]},
+            {"t": 10.0, "p": [5.7, -1.6]},
+        ],
+    },
+}
+"""Evaluation paths (daemon ``control.task`` sections); all pass ``task_from_config``."""
+
+LABELS: dict[str, str] = {
+    "hybrid": "Hybrid controller",
+    "pd_compensated": "PD with compensation",
+    "pd": "Manufacturer PD",
+}
+"""Table 2 column titles by controller kind (the paper's order)."""
+
+
+# --- controllers ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """A controller as the daemon sees it: the ``control.controller`` section, plus top-level
+    daemon config overrides (e.g. ``model:`` for the hybrid controller)."""
+
+    name: str
+    controller: Mapping[str, Any]
+    daemon: Mapping[str, Any] = field(default_factory=dict)
+    source: str = ""  #: the file it came from (for the report)
+
+    @property
+    def kind(self) -> str:
+        return str(self.controller["kind"])
+
+    @property
+    def label(self) -> str:
+        return LABELS.get(self.kind, self.name)
+
+
+def load_controller(name_or_path: str, tuned_dir: Path = TUNED_DIR) -> ControllerSpec:
+    """A tuned controller file (``<tuned_dir>/<name>.yaml``, or a path to one).
+
+    File keys: ``controller`` (the daemon's ``control.controller`` section), optional
+    ``daemon`` (top-level overrides) and ``name``.
+    """
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = tuned_dir / f"{name_or_path}.yaml"
+    data = yaml.safe_load(path.read_text())
+    if not isinstance(data, dict) or "controller" not in data:
+        raise ValueError(f"{path}: needs a 'controller' section")
+    return ControllerSpec(
+        name=str(data.get("name", path.stem)),
+        controller=data["controller"],
+        daemon=data.get("daemon") or {},
+        source=str(path),
+    )
+
+
+# --- metrics (eq 33) -----------------------------------------------------------------------
+
+
+def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``points`` (n, 2) to the nearest point of ``polyline`` (m, 2),
+    segments included (not only its vertices)."""
+    points = np.asarray(points, float)
+    a, b = np.asarray(polyline[:-1], float), np.asarray(polyline[1:], float)
+    if len(polyline) == 1:
+        return np.linalg.norm(points - polyline[0], axis=1)
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    out = np.empty(len(points))
+    for start in range(0, len(points), 256):  # chunks bound the (n, m, 2) temporary
+        p = points[start : start + 256, None, :]
+        s = np.clip(np.einsum("nmk,mk->nm", p - a, ab) / length2, 0.0, 1.0)
+        nearest = a + s[..., None] * ab
+        out[start : start + 256] = np.sqrt(np.min(np.sum((p - nearest) ** 2, axis=-1), axis=1))
+    return out
+
+
+def rmse_trajectory(p: np.ndarray, p_ref: np.ndarray) -> float:
+    """Eq 33, trajectory: sqrt(mean ||p_t - p_ref_t||^2), m (both (n, 2), m)."""
+    return float(np.sqrt(np.mean(np.sum((np.asarray(p) - np.asarray(p_ref)) ** 2, axis=1))))
+
+
+def rmse_path(p: np.ndarray, path: np.ndarray) -> float:
+    """Eq 33, path: sqrt(mean_t min_tau ||p_t - p_ref_tau||^2), m, over the polyline ``path``."""
+    return float(np.sqrt(np.mean(polyline_distance(p, path) ** 2)))
+
+
+def reference_path(task: Trajectory, step: float = PATH_STEP) -> np.ndarray:
+    """The task's reference arm tip (m) every ``step`` s of task time, ends included: (m, 2)."""
+    end = task.duration if math.isfinite(task.duration) else task.horizon
+    s = np.append(np.arange(0.0, end, step), end)
+    return np.array([task.sample(float(x)).p for x in s])
+
+
+def motion_start(
+    q: np.ndarray, quantum: float, n_quanta: int = START_QUANTA, baseline_rows: int = BASELINE_ROWS
+) -> int | None:
+    """Index of the first sample where ``q`` (rad, 1-D) differs from its start (median of the
+    first ``baseline_rows``) by more than ``n_quanta * quantum`` rad; None if it never does."""
+    q = np.asarray(q, float)
+    if q.size == 0:
+        return None
+    moved = np.abs(q - np.median(q[:baseline_rows])) > n_quanta * quantum
+    return int(np.argmax(moved)) if moved.any() else None
+
+
+def build_task(task_config: Mapping[str, Any]) -> Trajectory:
+    """The task of a daemon ``control.task`` section (raises ConfigError when unusable)."""
+    return task_from_config(Section(dict(task_config), "<task>"), KIN, JOINTS)
+
+
+def _joint(tel: np.ndarray, prefix: str) -> np.ndarray:
+    return np.stack([np.asarray(tel[f"{prefix}{j}"], float) for j in JOINTS], axis=-1)
+
+
+def task_time(
+    tel: np.ndarray, task: Trajectory, approach: ApproachLimits, path: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """(task time s, on-task mask, holds) of the telemetry rows. Task time is known on the
+    first RUNNING stint's task rows (NaN elsewhere); on-task also holds the rows of later
+    stints (after a hold) whose reference lies on the path; holds counts RUNNING left and
+    entered again before ``done``. See the module doc."""
+    running = np.asarray(tel["state"] == "running")
+    s = np.full(len(tel), np.nan)
+    if not running.any():
+        return s, np.zeros(len(tel), bool), 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], running.astype(int), [0]])))
+    stints = list(zip(edges[::2], edges[1::2], strict=True))
+    first, end = stints[0]
+    q0 = _joint(tel, "q")[first]
+    plan = with_approach(KIN, task, q0, approach)
+    t_approach = plan.segments[0].duration if isinstance(plan, PlanSequence) else 0.0
+    tau = np.asarray(tel["tau"], float)
+    local = tau[first:end] - t_approach
+    s[first:end] = np.where(local >= 0.0, np.minimum(local, task.duration), np.nan)
+    p_ref = np.stack([tel["p_refx"], tel["p_refy"]], axis=-1).astype(float)
+    for i in np.flatnonzero(np.isfinite(s)):
+        if np.linalg.norm(task.sample(float(s[i])).p - p_ref[i]) > ON_PATH_TOLERANCE:
+            raise RuntimeError(
+                f"telemetry row {i}: the daemon's reference is not the reconstructed plan's "
+                "(did its planning change?)"
+            )
+    on_task = np.isfinite(s)
+    if len(stints) > 1:  # after a hold: keep rows whose reference is on the path
+        path = reference_path(task) if path is None else path
+        for a, b in stints[1:]:
+            on_task[a:b] = polyline_distance(p_ref[a:b], path) < ON_PATH_TOLERANCE
+    return s, on_task, len(stints) - 1
+
+
+def evaluate_telemetry(
+    tel: np.ndarray, task: Trajectory, approach: ApproachLimits | None = None
+) -> dict[str, Any]:
+    """Eq 33 and companions for one run's telemetry (a :func:`read_telemetry` array).
+
+    Returns (lengths m, times s): ``path``, ``trajectory``, per-joint ``joint_rmse`` (rad),
+    ``rows``, ``t_start`` (sim s of the first counted row), ``t_task_start``,
+    ``start_delay`` (s from the task start to the boom moving), ``t_end``,
+    ``clock_lag_s``, ``holds``, ``max_tip_error``.
+    """
+    approach = approach or ApproachLimits.default(len(JOINTS))
+    path = reference_path(task)
+    s, on_task, holds = task_time(tel, task, approach, path)
+    if not on_task.any():
+        raise ValueError("no telemetry row follows the task")
+    rows = np.flatnonzero(on_task)
+    q = _joint(tel, "q")
+    quantum = ANGLE_QUANTUM
+    start = None
+    for joints in ([JOINTS.index("boom")] if "boom" in JOINTS else [], range(len(JOINTS))):
+        starts = [motion_start(q[rows, j], quantum) for j in joints]
+        starts = [x for x in starts if x is not None]
+        if starts:
+            start = min(starts)
+            break
+    if start is None:
+        raise ValueError("no joint moved during the task")
+    counted = rows[start:]
+    if len(counted) < MIN_ROWS:
+        raise ValueError(f"only {len(counted)} rows after the boom started: nothing to evaluate")
+    p = KIN.tip_position(q[counted])
+    p_ref = np.stack([tel["p_refx"][counted], tel["p_refy"][counted]], -1).astype(float)
+    t = np.asarray(tel["t"], float)
+    q_err = q[counted] - _joint(tel, "q_ref")[counted]
+    # time the start logic held the reference back (first stint: its task time is known)
+    known = counted[np.isfinite(s[counted])]
+    lag = float((t[known[-1]] - t[known[0]]) - (s[known[-1]] - s[known[0]]))
+    return {
+        "path": rmse_path(p, path),
+        "trajectory": rmse_trajectory(p, p_ref),
+        "max_tip_error": float(np.max(np.linalg.norm(p - p_ref, axis=1))),
+        "joint_rmse": {j: float(np.sqrt(np.mean(q_err[:, k] ** 2))) for k, j in enumerate(JOINTS)},
+        "rows": len(counted),
+        "t_task_start": float(t[rows[0]]),
+        "t_start": float(t[counted[0]]),
+        "start_delay": float(t[counted[0]] - t[rows[0]]),
+        "t_end": float(t[counted[-1]]),
+        "clock_lag_s": lag,
+        "holds": holds,
+    }
+
+
+# --- running the closed loop ---------------------------------------------------------------
+
+
+@dataclass
+class RunResult:
+    """One controller on one path under one network condition."""
+
+    controller: str
+    path: str
+    faults: str
+    ok: bool
+    metrics: dict[str, Any]
+    error: str | None
+    folder: Path
+    wall_s: float
+    exit_codes: list[int]
+    final_state: str | None
+    startup_failed: bool = False  #: a process did not start: the bench, not the controller
+    attempts: int = 1  #: runs it took (tick-overrun retries, see run_one)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "controller": self.controller,
+            "path": self.path,
+            "faults": self.faults,
+            "ok": self.ok,
+            "error": self.error,
+            "metrics": self.metrics,
+            "folder": str(self.folder),
+            "wall_s": round(self.wall_s, 2),
+            "exit_codes": self.exit_codes,
+            "final_state": self.final_state,
+            "startup_failed": self.startup_failed,
+            "attempts": self.attempts,
+        }
+
+
+_TERMINAL = {"done", "fault", "cab_fault", "estop"}
+
+
+async def _wait_terminal(session: ClosedLoopSession, timeout: float) -> dict[str, Any]:
+    """The first supervisor event of a terminal state the daemon logs (done, or a fault)."""
+    daemon = session.daemons[0]
+    async with asyncio.timeout(timeout):
+        while True:
+            for event in daemon.events("supervisor"):
+                if event.get("state") in _TERMINAL:
+                    return event
+            if daemon.proc.returncode is not None:
+                raise RuntimeError(daemon.stderr_text()[-2000:])
+            await asyncio.sleep(0.02)
+
+
+def _patch_daemon_config(config: Path, overrides: Mapping[str, Any]) -> None:
+    """Top-level daemon overrides (ClosedLoopSession only replaces ``control`` keys)."""
+    if not overrides:
+        return
+    data = yaml.safe_load(config.read_text())
+    data.update(overrides)
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+
+
+OVERRUN_RETRIES = 2
+"""Reruns of a run the daemon ended with a tick overrun (see :func:`run_one`)."""
+
+
+async def run_one(
+    spec: ControllerSpec,
+    path_name: str,
+    task_config: Mapping[str, Any],
+    folder: Path,
+    *,
+    faults: str = "none",
+    pacing: str = "lockstep",
+    seed: int = 0,
+) -> RunResult:
+    """Run ``spec`` on a path in a ClosedLoopSession until a terminal state, then evaluate.
+
+    A run the daemon faulted with ``tick_overrun`` (a tick's compute beyond its 20 ms budget:
+    on a shared computer, the scheduler's doing more than the controller's) is run again, up
+    to :data:`OVERRUN_RETRIES` times; ``attempts`` in the result says how many it took. A
+    controller that overruns every time still fails.
+    """
+    for attempt in range(1, OVERRUN_RETRIES + 2):
+        result = await _run_once(
+            spec, path_name, task_config, folder, faults=faults, pacing=pacing, seed=seed
+        )
+        result.attempts = attempt
+        if result.ok or '"input": "tick_overrun"' not in (result.error or ""):
+            break
+    return result
+
+
+async def _run_once(
+    spec: ControllerSpec,
+    path_name: str,
+    task_config: Mapping[str, Any],
+    folder: Path,
+    *,
+    faults: str,
+    pacing: str,
+    seed: int,
+) -> RunResult:
+    folder.mkdir(parents=True, exist_ok=True)
+    task = build_task(task_config)
+    hil_args = ["--seed", str(seed), "--pacing", pacing]  # later options win (argparse)
+    if FAULTS[faults] is not None:
+        hil_args += ["--scenario", str(FAULTS[faults])]
+    # generous: realtime runs at 1x; approach (< 10 s) + task + arming
+    timeout = 60.0 + 3.0 * (task.duration + 10.0) if pacing == "realtime" else 300.0
+    t0 = time.monotonic()
+    session = ClosedLoopSession(
+        folder, hil_args=tuple(hil_args), task=dict(task_config), controller=dict(spec.controller)
+    )
+    _patch_daemon_config(session.config, spec.daemon)
+    state, error, metrics = None, None, {}
+    event: dict[str, Any] = {}
+    try:
+        async with session:
+            event = await _wait_terminal(session, timeout)
+            state = str(event["state"])
+    except (RuntimeError, TimeoutError) as exc:
+        error = f"{type(exc).__name__}: {exc}"[:2000]
+    wall = time.monotonic() - t0
+    # the processes' JSON logs, for a post-mortem of any run
+    (folder / "hil.log").write_text(session.hil.stderr_text())
+    for i, daemon in enumerate(session.daemons):
+        (folder / f"daemon-{i}.log").write_text(daemon.stderr_text())
+    if error is None and state != "done":
+        reason = {k: v for k, v in event.items() if k not in ("event", "timestamp", "level")}
+        error = f"ended in {state}: {json.dumps(reason, default=str)[:300]}"
+    if error is None:
+        try:
+            tel = read_telemetry(session.telemetry())
+            control = yaml.safe_load(session.config.read_text())["control"]
+            approach = ApproachLimits.from_config(
+                Section(control, str(session.config)).section("approach", None), JOINTS
+            )
+            metrics = evaluate_telemetry(tel, task, approach)
+        except (ValueError, RuntimeError, OSError) as exc:
+            error = f"evaluation: {exc}"
+    return RunResult(
+        spec.name, path_name, faults, error is None, metrics, error, folder, wall,
+        list(session.exit_codes), state, startup_failed=error is not None and
+        "did not get ready" in error,
+    )  # fmt: skip
+
+
+async def run_matrix(
+    specs: Sequence[ControllerSpec],
+    paths: Sequence[str],
+    faults: Sequence[str],
+    out: Path,
+    *,
+    pacing: str = "lockstep",
+    jobs: int = 1,
+    seed: int = 0,
+) -> list[RunResult]:
+    """Every controller x path x fault condition, at most ``jobs`` sessions at once."""
+    limit = asyncio.Semaphore(max(1, jobs))
+
+    async def one(spec: ControllerSpec, path: str, fault: str) -> RunResult:
+        async with limit:
+            result = await run_one(
+                spec, path, PATHS[path], out / "runs" / f"{fault}-{path}-{spec.name}",
+                faults=fault, pacing=pacing, seed=seed,
+            )  # fmt: skip
+            m = result.metrics
+            text = (
+                f"path {m['path'] * 100:.1f} cm, trajectory {m['trajectory'] * 100:.1f} cm"
+                if result.ok
+                else result.error.splitlines()[0][:200]
+            )
+            print(f"  {fault:5s} {path:18s} {spec.name:16s} {result.wall_s:6.1f} s  {text}",
+                  flush=True)  # fmt: skip
+            return result
+
+    return list(await asyncio.gather(*(one(c, p, f) for f in faults for p in paths for c in specs)))
+
+
+# --- table and figures ---------------------------------------------------------------------
+
+
+def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]) -> str:
+    """Table 2 per path and network condition: rows path / trajectory (cm), one column per
+    controller in the paper's order, plus hybrid / PD-comp when both ran."""
+    order = sorted(specs, key=lambda c: list(LABELS).index(c.kind) if c.kind in LABELS else 9)
+    by_kind = {c.kind: c.name for c in order}
+    ratio = "hybrid" in by_kind and "pd_compensated" in by_kind
+    lookup = {(r.faults, r.path, r.controller): r for r in results}
+    lines: list[str] = []
+    for fault in dict.fromkeys(r.faults for r in results):
+        for path in dict.fromkeys(r.path for r in results):
+            lines.append(f"**{path}** (network: {fault}), RMSE of eq 33\n")
+            head = ["RMSE", *(f"{c.label} (`{c.name}`)" for c in order)]
+            head += ["hybrid / PD-comp"] if ratio else []
+            lines.append("| " + " | ".join(head) + " |")
+            lines.append("|" + "|".join("---" for _ in head) + "|")
+            for metric in ("path", "trajectory"):
+                row, values = [metric], {}
+                for c in order:
+                    r = lookup.get((fault, path, c.name))
+                    if r is None or not r.ok:
+                        row.append("failed" if r is not None else "--")
+                        continue
+                    values[c.kind] = r.metrics[metric]
+                    row.append(f"{r.metrics[metric] * 100:.1f} cm")
+                if ratio:
+                    h, pc = values.get("hybrid"), values.get("pd_compensated")
+                    row.append(f"{h / pc:.2f}" if h is not None and pc else "--")
+                lines.append("| " + " | ".join(row) + " |")
+            lines.append("")
+    return "\n".join(lines)
+
+
+def _plots(results: Sequence[RunResult], out: Path) -> list[str]:
+    """The paper's figures per path (nominal network when it ran): joints, Cartesian, input."""
+    import matplotlib  # noqa: PLC0415 (only the evaluation draws)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    written: list[str] = []
+    fault = "none" if any(r.faults == "none" for r in results) else results[0].faults
+    for path in dict.fromkeys(r.path for r in results):
+        runs = [r for r in results if r.path == path and r.faults == fault and r.ok]
+        if not runs:
+            continue
+        tels = {r.controller: read_telemetry(r.folder / "telemetry-0.csv") for r in runs}
+        task = build_task(PATHS[path])
+        # joints: reference and measured q, error on a second axis
+        fig, axes = plt.subplots(len(JOINTS), len(runs), figsize=(4.5 * len(runs), 6),
+                                 squeeze=False, sharex="col")  # fmt: skip
+        for col, r in enumerate(runs):
+            tel, t0 = tels[r.controller], r.metrics["t_task_start"]
+            keep = np.isfinite(np.asarray(tel["q_refboom"], float)) & (tel["t"] >= t0)
+            t = tel["t"][keep] - t0
+            for k, j in enumerate(JOINTS):
+                ax = axes[k, col]
+                ax.plot(t, tel[f"q_ref{j}"][keep], "k--", lw=1, label="reference")
+                ax.plot(t, tel[f"q{j}"][keep], lw=1.2, label="measured")
+                ax.axvline(r.metrics["t_start"] - t0, color="0.5", lw=0.8, ls=":")
+                ax.set_ylabel(f"{j}, rad")
+                err = ax.twinx()
+                err.plot(t, (tel[f"q{j}"] - tel[f"q_ref{j}"])[keep] * 1e3, "r", lw=0.7, alpha=0.7)
+                err.set_ylabel("error, mrad", color="r")
+                if k == 0:
+                    ax.set_title(r.controller)
+                    ax.legend(fontsize=7, loc="upper right")
+            axes[-1, col].set_xlabel("s from the task start")
+        fig.tight_layout()
+        name = f"joints-{path}.png"
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        written.append(name)
+        # Cartesian path
+        fig, ax = plt.subplots(figsize=(6.5, 6))
+        ref = reference_path(task)
+        ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
+        for r in runs:
+            tel = tels[r.controller]
+            keep = (tel["t"] >= r.metrics["t_start"]) & (tel["t"] <= r.metrics["t_end"])
+            p = KIN.tip_position(_joint(tel[keep], "q"))
+            ax.plot(p[:, 0], p[:, 1], lw=1.2,
+                    label=f"{r.controller}: path {r.metrics['path'] * 100:.1f} cm, "
+                          f"traj. {r.metrics['trajectory'] * 100:.1f} cm")  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_xlabel("x, m (from the boom foot)")
+        ax.set_ylabel("y, m")
+        ax.set_title(f"{path} ({fault})")
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        name = f"cartesian-{path}.png"
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        written.append(name)
+        # input u per joint, swashplate start phase shaded
+        fig, axes = plt.subplots(len(JOINTS), 1, figsize=(8, 5.5), sharex=True)
+        for r in runs:
+            tel, t0 = tels[r.controller], r.metrics["t_task_start"]
+            keep = tel["t"] >= t0
+            for k, j in enumerate(JOINTS):
+                axes[k].plot(tel["t"][keep] - t0, tel[f"u{j}"][keep], lw=1, label=r.controller)
+        tel, t0 = tels[runs[0].controller], runs[0].metrics["t_task_start"]
+        starting = np.asarray(tel["start_phase"] == "starting") & (tel["t"] >= t0)
+        for k, j in enumerate(JOINTS):
+            axes[k].fill_between(tel["t"] - t0, 0, 1, where=starting, color="gold", alpha=0.4,
+                                 transform=axes[k].get_xaxis_transform(),
+                                 label=f"start phase ({runs[0].controller})")  # fmt: skip
+            axes[k].set_ylabel(f"u {j}")
+            axes[k].grid(alpha=0.3)
+        axes[0].legend(fontsize=7)
+        axes[-1].set_xlabel("s from the task start")
+        fig.tight_layout()
+        name = f"input-{path}.png"
+        fig.savefig(out / name, dpi=100)
+        plt.close(fig)
+        written.append(name)
+    return written
+
+
+def _versions() -> dict[str, str]:
+    out = {"python": platform.python_version(), "numpy": np.__version__}
+    for dist in ("revnm", "scipy", "matplotlib", "onnxruntime"):
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            out[dist] = metadata.version(dist)
+    return out
+
+
+def write_report(
+    results: Sequence[RunResult],
+    specs: Sequence[ControllerSpec],
+    out: Path,
+    args: dict,
+    command: Sequence[str] = (),
+) -> str:
+    """report.json, table.md and the figures into ``out``; returns the table."""
+    table = table_markdown(results, specs)
+    (out / "table.md").write_text(table + "\n")
+    figures = _plots(results, out)
+    scenarios = {k: (v.read_text() if v else None) for k, v in FAULTS.items()}
+    report = {
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "command": " ".join(shlex.quote(a) for a in (command or sys.argv)),
+        "arguments": args,
+        "versions": _versions(),
+        "metric": {
+            "definition": "eq 33; see revnm_tools.evaluation module docstring",
+            "path_step_s": PATH_STEP,
+            "start_quanta": START_QUANTA,
+            "units": "m (RMSE), rad (joint_rmse), s (times)",
+        },
+        "controllers": {
+            c.name: {"source": c.source, "controller": dict(c.controller), "daemon": dict(c.daemon)}
+            for c in specs
+        },
+        "paths": {p: PATHS[p] for p in dict.fromkeys(r.path for r in results)},
+        "scenarios": {f: scenarios[f] for f in dict.fromkeys(r.faults for r in results)},
+        "daemon_configs": {
+            f"{r.faults}-{r.path}-{r.controller}": yaml.safe_load(
+                (r.folder / "daemon.yaml").read_text()
+            )
+            for r in results
+            if (r.folder / "daemon.yaml").exists()
+        },
+        "runs": [r.summary() for r in results],
+        "figures": figures,
+    }
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    return table
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--controllers",
+        nargs="+",
+        default=["pd", "pd_compensated"],
+        help="tuned controller names (files in the tuned folder) or YAML paths",
+    )
+    parser.add_argument("--tuned-dir", type=Path, default=TUNED_DIR)
+    parser.add_argument("--paths", nargs="+", default=list(PATHS), choices=list(PATHS))
+    parser.add_argument("--faults", nargs="+", default=["none"], choices=list(FAULTS))
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--seed", type=int, default=0, help="HIL seed (noise, faults)")
+    parser.add_argument("--jobs", type=int, default=1, help="sessions run at once")
+    parser.add_argument("--out", type=Path, default=None, help="output folder")
+    args = parser.parse_args(argv)
+    out = args.out or Path(tempfile.mkdtemp(prefix="revnm-eval-"))
+    out.mkdir(parents=True, exist_ok=True)
+    specs = [load_controller(c, args.tuned_dir) for c in args.controllers]
+    started = time.monotonic()
+    results = asyncio.run(
+        run_matrix(specs, args.paths, args.faults, out,
+                   pacing=args.pacing, jobs=args.jobs, seed=args.seed)
+    )  # fmt: skip
+    command = sys.argv if argv is None else [sys.argv[0], *argv]
+    table = write_report(results, specs, out, {k: str(v) for k, v in vars(args).items()}, command)
+    print()
+    print(table)
+    print(f"report.json, table.md and figures in {out} ({time.monotonic() - started:.0f} s)")
+    return 0 if all(r.ok for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

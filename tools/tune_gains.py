@@ -1,0 +1,9 @@
+#!/usr/bin/env python3
+"""Tune a controller's gains with the fair, fixed-budget search (see revnm_tools.tuning)."""
+
+import sys
+
+from revnm_tools.tuning import main
+
+if __name__ == "__main__":
+    sys.exit(main())
