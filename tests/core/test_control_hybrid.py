@@ -287,6 +287,10 @@ def test_config_needs_a_model_and_reads_the_gains() -> None:
     assert isinstance(c, HybridController)
     np.testing.assert_allclose(c.backstepping.k1, [1.5, 2.5])
     np.testing.assert_allclose(c.scale, [0.0, 0.0])  # no dead-zone inverse unless asked
+    assert c.limits.h_source == "reference"  # the default form (module docstring)
+    np.testing.assert_allclose(c.backstepping.k3, [3.0, 3.0])
+    default = controller_from_config({"kind": "hybrid"}, MACHINE, model=ChainModel())
+    np.testing.assert_allclose(default.backstepping.k1, [0.7, 0.7])
     with pytest.raises(ConfigError, match="k1"):
         controller_from_config(dict(section, k1=0.4), MACHINE, model=ChainModel())
     with pytest.raises(ConfigError, match=r"gain_x"):

@@ -179,6 +179,8 @@ def test_deploy_replaces_the_inode_so_readers_see_whole_files(tmp_path: Path) ->
         ex.deploy_bytes(b"two", target)
         assert reader.read() == b"one"
     assert target.read_bytes() == b"two" and os.stat(target).st_ino != before
+    # readable by the daemon's user, not only the deployer (mkstemp's 0600 would not be)
+    assert os.stat(target).st_mode & 0o777 == 0o644
 
 
 def test_cli_exports_a_checkpoint(

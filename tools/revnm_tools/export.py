@@ -429,6 +429,9 @@ def deploy_bytes(data: bytes, target: str | Path) -> Path:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            # mkstemp makes the file 0600: a model is read by the daemon's own user
+            # (systemd DynamicUser), so it gets the usual 0644
+            os.fchmod(f.fileno(), 0o644)
             os.fsync(f.fileno())
         os.replace(tmp, target)
     except BaseException:

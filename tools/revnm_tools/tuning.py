@@ -124,14 +124,14 @@ def _bases() -> dict[str, dict[str, Any]]:
         kind="hybrid",
         smoothing_time=0.1,
         inversion_share=1.0,
-        **{f"k{i}": {"boom": 1.0, "arm": 1.0} for i in (1, 2, 3)},
+        **{f"k{i}": {"boom": 0.7, "arm": 0.7} for i in (1, 2, 3)},
     )
     return {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
 
 
 BASES: dict[str, dict[str, Any]] = _bases()
-"""Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 1 /s,
-smoothing 0.1 s, the whole inversion."""
+"""Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 0.7 /s
+(the controller's default), smoothing 0.1 s, the whole inversion."""
 JOINTS = ("boom", "arm")
 
 

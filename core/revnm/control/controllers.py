@@ -379,8 +379,10 @@ def controller_from_config(
     default to the machine's plant section. For ``hybrid`` (:mod:`revnm.control.hybrid`,
     ``model`` required: a :class:`~revnm.control.hybrid.RevnmTerms`): the PD keys above (its
     PD part), the same dead-zone keys with ``scale`` defaulting to 0, ``k1``, ``k2``, ``k3``
-    (1/s, > 0.5, one number or per joint; default 2), ``t_window`` (samples) and the limits
-    of :data:`HYBRID_LIMIT_KEYS` (:class:`~revnm.control.hybrid.HybridLimits`).
+    (1/s, > 0.5, one number or per joint; default 0.7: on the reference the z terms carry only
+    the model's own mismatch with the reference, which larger gains amplify), ``t_window``
+    (samples), ``h_source`` (``reference`` or ``state``) and the limits of
+    :data:`HYBRID_LIMIT_KEYS` (:class:`~revnm.control.hybrid.HybridLimits`).
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -435,7 +437,7 @@ def _hybrid_from_config(
 
     joints = machine.joint_names
     k = {
-        name: per_joint_values(sec, name, joints, np.full(len(joints), 2.0), gt=0.5)
+        name: per_joint_values(sec, name, joints, np.full(len(joints), 0.7), gt=0.5)
         for name in ("k1", "k2", "k3")
     }
     values: dict[str, float] = {
@@ -443,7 +445,7 @@ def _hybrid_from_config(
         for key, bounds in HYBRID_LIMIT_KEYS.items()
     }
     t_window = sec.integer("t_window", hybrid.HybridLimits.t_window, ge=3, le=50)
-    h_source = sec.string("h_source", "state", choices=("state", "reference"))
+    h_source = sec.string("h_source", hybrid.HybridLimits.h_source, choices=("state", "reference"))
     try:
         limits = hybrid.HybridLimits(**values, t_window=t_window, h_source=h_source)
     except ValueError as exc:
