@@ -328,3 +328,31 @@ def test_the_default_state_set_is_the_motion_set() -> None:
     assert len(names) == 12
     assert names[-3:] == ("arm.x1[k]", "arm.x2[k]", "arm.x3[k]")
     assert not [n for n in names if ".u[" in n or "p_" in n or "supply" in n]
+
+
+def test_online_history_fills_a_lost_state_and_restarts_after_a_long_gap(
+    recordings: list[Recording],
+) -> None:
+    rec = recordings[0]
+    layouts = [FULL.layout(rec.joints, j) for j in range(2)]
+    history = FeatureHistory(layouts, period=DT)
+
+    def push(k: int) -> None:
+        history.push(
+            Measurement(
+                t=float(rec.t[k]), q=rec.q[k], qd=np.zeros(2), qdd=np.zeros(2),
+                u_applied=rec.u_applied[k - 1], pressures=rec.pressures[k],
+                supply_pressure=float(rec.supply_pressure[k]),
+                displacement=float(rec.displacement[k]),
+            )
+        )  # fmt: skip
+
+    for k in range(1, 20):
+        push(k)
+    assert history.ready
+    push(21)  # state 20 lost: filled in, still ready, the newest row is sample 21's
+    assert history.ready
+    np.testing.assert_allclose(history.newest[0], rec.q[21, 0])
+    np.testing.assert_allclose(history.gather(0)[3], 0.5 * (rec.q[19, 0] + rec.q[21, 0]))
+    push(26)  # four lost in a row: beyond max_fill, the history starts over
+    assert not history.ready

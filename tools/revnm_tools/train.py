@@ -19,14 +19,26 @@ the training set (default ``--form discrete``, the default :class:`StateSet`), t
 writes ``<out>.pt``, ``<out>.losses.png``, ``<out>.eta.png`` and ``<out>.json`` (eta per joint
 on the held-out test runs, also at other small-|dx| thresholds, and the wall times).
 
-Measured on the 2-core workstation (torch 2.13 CPU, 2 threads), ``python tools/train.py
---runs 2000 --duration 18 --seed 1 --time-budget 300 --out out/model`` (10 simulated hours,
-560k train rows per joint; 5 s generation, 3 s training set, 305 s training, about 5-7 s per
-epoch and joint, 30 epochs each, stopped by the time budget, still improving): eta on the
-test runs boom 0.982, arm 0.978 with |dx| < 4 quanta (7e-4 rad per period) excluded (29 % /
-23 % of the test samples). The threshold matters: 2 quanta 0.974 / 0.964, 1 quantum
-0.962 / 0.946. With a constant learning rate (``--lr-plateau 0``) the same budget gave
-boom 0.973, arm 0.978.
+Measured on the 2-core workstation (torch 2.13 CPU, 2 threads, other jobs running), the
+shipped model (``scripts/train_default_model.sh``: ``--runs 2000 --duration 18 --seed 1
+--time-budget 480``; 10 simulated hours, default motion state set, targets at 2.5 Hz,
+discrete form): 6 s generation, 2.5 s training set, 486 s training (boom 26 epochs, arm 51,
+both stopped by the budget), eta on the test runs with |dx| below 4 quanta excluded: boom
+0.674, arm 0.679 against the measured angle change; 0.644 / 0.679 against the emulator's
+noise-free angle. The paper reports 0.95 / 0.90, the issue's goal is 0.97: not met.
+
+Why so far below, honestly: the first version reported 0.98 / 0.98, but its inputs were the
+zero-phase filtered states, which at sample k already contain samples k+1, k+2 (a look at
+the change being predicted); with causal inputs, what the controller has, the same
+configuration gave 0.78 (after only 3 epochs on a loaded machine; 300 runs and 90 s gave
+0.80). One period of 50 ms ahead, the change of the angle depends on the
+rate now (the causal estimate carries the 0.02 deg inclinometer's noise: 3.4e-4 rad per
+period, half the 4-quanta threshold) and on the valve's response to the command of this
+period; eta weighs every sample alike, so the many small changes dominate. A linear
+regression on the same inputs gives 0.73; noise-free sensors raise it to 0.85 (300 runs).
+The state set that predicts best (own pressures, pump, two past commands: 0.86 / 0.82 on 300
+runs) is not the default because its inverse is incremental and chatters in closed loop
+(:class:`revnm_tools.dataset.StateSet`); the motion set trades prediction for a usable inverse.
 """
 
 from __future__ import annotations

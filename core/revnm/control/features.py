@@ -233,10 +233,53 @@ class FeatureHistory:
         self._t = None
 
     def push(self, m: Measurement) -> None:
-        """Add the sample of ``m``. A gap over 1.5 periods (a lost state) restarts the history,
-        as it splits a recording offline."""
-        if self._t is not None and not 0.0 < m.t - self._t <= 1.5 * self.period:
-            self.reset()
+        """Add the sample of ``m``.
+
+        Lost states: a gap of up to :attr:`max_fill` + 1 periods (on the grid, within 10 %)
+        is filled with samples interpolated linearly between the last sample and this one
+        (angles, pressures, pump; the command in force is the one reported now), so one lost
+        datagram does not take the model away for a whole window (at 5 % loss a restart per
+        loss kept it off a third of the time). A longer or irregular gap, or time going
+        backwards, restarts the history, as a gap splits a recording offline.
+        """
+        if self._t is not None:
+            steps = (m.t - self._t) / self.period
+            whole = round(steps)
+            if 2 <= whole <= self.max_fill + 1 and abs(steps - whole) <= 0.1:
+                self._fill(m, whole)
+            elif not 0.0 < steps <= 1.5:
+                self.reset()
+        self._add(m)
+
+    max_fill = 3
+    """Lost states in a row that :meth:`push` fills in (3: 150 ms at 20 Hz)."""
+
+    def _fill(self, m: Measurement, steps: int) -> None:
+        last = self._rows[-1]
+        per, n = self._per, len(self.joints)
+        q0 = last[0 : per * n : per].copy()
+        p0 = np.stack([last[per * j + 4 : per * j + 6] for j in range(n)])
+        s0, d0 = last[per * n], last[per * n + 1]
+        for i in range(1, steps):
+            w = i / steps
+            self._add(
+                Measurement(
+                    t=self._t + i * self.period,
+                    q=q0 + w * (m.q - q0),
+                    qd=m.qd,
+                    qdd=m.qdd,
+                    u_applied=m.u_applied,
+                    pressures=None if m.pressures is None else p0 + w * (m.pressures - p0),
+                    supply_pressure=None
+                    if m.supply_pressure is None
+                    else float(s0 + w * (m.supply_pressure - s0)),
+                    displacement=None
+                    if m.displacement is None
+                    else float(d0 + w * (m.displacement - d0)),
+                )
+            )
+
+    def _add(self, m: Measurement) -> None:
         self._t = m.t
         qd, qdd = self.estimator.update(m.t, m.q)
         rows, per, n = self._rows, self._per, len(self.joints)
