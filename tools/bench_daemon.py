@@ -11,6 +11,7 @@ the simulation circle, repeated, with PD and dead-zone compensation) as it would
 memory of the daemon (VmRSS) is read from /proc before and after the measured ticks.
 
 Usage: .venv/bin/python tools/bench_daemon.py [--ticks 10000] [--warmup 500]
+       [--controller daemon/revnm_daemon/configs/tuned/hybrid.yaml]
 """
 
 from __future__ import annotations
@@ -45,7 +46,9 @@ def _rss_kib(pid: int) -> int:
     return -1
 
 
-async def _run(ticks: int, warmup: int, telemetry: Path | None) -> dict[str, object]:
+async def _run(
+    ticks: int, warmup: int, telemetry: Path | None, controller: Path | None = None
+) -> dict[str, object]:
     machine = load_machine()
     params = PlantParams.from_machine(machine)
     joints = machine.joint_names
@@ -56,6 +59,10 @@ async def _run(ticks: int, warmup: int, telemetry: Path | None) -> dict[str, obj
     # the shipped configuration, its circle repeated so that every tick runs the controller
     config = yaml.safe_load(SHIPPED.read_text())
     config["control"]["task"]["laps"] = 1000
+    if controller is not None:  # a tuned controller file (configs/tuned/<name>.yaml)
+        tuned = yaml.safe_load(Path(controller).read_text())
+        config["control"]["controller"] = tuned["controller"]
+        config.update(tuned.get("daemon") or {})
     config_path = (telemetry.parent if telemetry else Path(tempfile.gettempdir())) / "bench.yaml"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
     args = ["--config", str(config_path), "--listen", "127.0.0.1:0"]
@@ -129,10 +136,17 @@ def main() -> None:
     parser.add_argument(
         "--no-telemetry", action="store_true", help="run the daemon without telemetry"
     )
+    parser.add_argument(
+        "--controller",
+        type=Path,
+        default=None,
+        help="tuned controller file, e.g. daemon/revnm_daemon/configs/tuned/hybrid.yaml",
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         telemetry = None if args.no_telemetry else Path(tmp) / "telemetry.csv"
-        result = asyncio.run(_run(args.ticks, args.warmup, telemetry))
+        result = asyncio.run(_run(args.ticks, args.warmup, telemetry, args.controller))
+    result["controller"] = str(args.controller) if args.controller else "shipped (pd_compensated)"
     result["host"] = {"cpus": os.cpu_count(), "python": platform.python_version()}
     print(json.dumps(result, indent=2))
 
