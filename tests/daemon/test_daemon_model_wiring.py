@@ -76,13 +76,13 @@ def test_a_bad_model_file_is_refused_at_start_naming_file_and_reason(tmp_path: P
         _resolve(_config(tmp_path, model=str(bad)))
     assert "broken.onnx" in str(info.value) and "not a valid ONNX model" in str(info.value)
     other = tmp_path / "missing.onnx"
-    with pytest.raises(ConfigError, match="missing.onnx.*unreadable"):
+    with pytest.raises(ConfigError, match=r"missing\.onnx.*unreadable"):
         _resolve(_config(tmp_path, model=str(other)))
     # the program: exit 2 and the reason on stderr, before anything is bound
     proc = subprocess.run(
         [sys.executable, "-m", "revnm_daemon.cli", "--config", str(_config(tmp_path)),
          "--model", str(bad), "--listen", "127.0.0.1:0"],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True, text=True, timeout=60, check=False,
     )  # fmt: skip
     assert proc.returncode == 2 and "broken.onnx" in proc.stderr
 

@@ -31,7 +31,9 @@ SETTINGS = dict(epochs=8, batch_size=256, lr=2e-3, patience=20, progress=False)
 def training_set() -> TrainingSet:
     params = PlantParams.from_machine(load_machine())
     recs = Recording.from_excitation(generate(params, 12, 8.0, seed=5))
-    return build_training_set(recs, seed=0, form="discrete", state_set=StateSet(own_lags=1))
+    # every kind of channel (pressures, pump, past commands): the fastest to learn on 12 runs
+    full = StateSet(own_lags=1, pressures="own", pump=True, command_lags=2)
+    return build_training_set(recs, seed=0, form="discrete", state_set=full)
 
 
 @pytest.fixture(scope="module")
