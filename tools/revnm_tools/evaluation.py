@@ -54,6 +54,7 @@ import shlex
 import sys
 import tempfile
 import time
+import traceback
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -296,7 +297,13 @@ def evaluate_telemetry(
     q_err = q[counted] - _joint(tel, "q_ref")[counted]
     # time the start logic held the reference back (first stint: its task time is known)
     known = counted[np.isfinite(s[counted])]
-    lag = float((t[known[-1]] - t[known[0]]) - (s[known[-1]] - s[known[0]]))
+    # NaN when no counted row is in the first stint (the boom started moving only after a
+    # hold; seen once under net5): the RMSEs stand, the clock lag is unknown
+    lag = (
+        float((t[known[-1]] - t[known[0]]) - (s[known[-1]] - s[known[0]]))
+        if len(known) > 1
+        else math.nan
+    )
     return {
         "path": rmse_path(p, path),
         "trajectory": rmse_trajectory(p, p_ref),
@@ -433,7 +440,9 @@ async def _run_once(
         async with session:
             event = await _wait_terminal(session, timeout)
             state = str(event["state"])
-    except (RuntimeError, TimeoutError) as exc:
+    except Exception as exc:  # any failure is this run's result, never the whole matrix's:
+        # an exception escaping into gather() cancelled the other runs, and asyncio's
+        # cleanup then hung on a session's process shutdown (seen once, 24 runs in)
         error = f"{type(exc).__name__}: {exc}"[:2000]
     wall = time.monotonic() - t0
     # the processes' JSON logs, for a post-mortem of any run
@@ -451,8 +460,9 @@ async def _run_once(
                 Section(control, str(session.config)).section("approach", None), JOINTS
             )
             metrics = evaluate_telemetry(tel, task, approach)
-        except (ValueError, RuntimeError, OSError) as exc:
-            error = f"evaluation: {exc}"
+        except Exception as exc:  # a run that cannot be evaluated is reported, with its cause
+            error = f"evaluation: {type(exc).__name__}: {exc}"
+            (folder / "evaluation-error.txt").write_text(traceback.format_exc())
     return RunResult(
         spec.name, path_name, faults, error is None, metrics, error, folder, wall,
         list(session.exit_codes), state, startup_failed=error is not None and
