@@ -2,8 +2,8 @@
 #
 # Precedence, highest first: command line (--listen 0.0.0.0:47800) > environment
 # (REVNM_DAEMON_LISTEN=0.0.0.0:47800) > this file > defaults. The `control` section is read
-# from the file only; --task-preset simulation|experiment and --controller pd|pd_compensated
-# override its task and controller kind. Paths are relative to this file's folder. Unknown
+# from the file only; --task-preset simulation|experiment and --controller
+# pd|pd_compensated|hybrid override its task and controller kind. Paths are relative to this file's folder. Unknown
 # keys are errors. Check a config with: revnm-daemon --config FILE --print-config
 # SIGHUP resets the supervisor (clears a latched fault, restarts the task after re-arming).
 
@@ -14,6 +14,9 @@ key_file: null                # HMAC key file (its bytes are the key, >= 16); nu
 watchdog: 0.25                # s without a valid state before holding (PROTOCOL.md)
 arming_count: 20              # consecutive good states before drive (PROTOCOL.md: 20)
 tick_budget: 0.02             # s of compute per tick; beyond it the tick is an overrun fault
+model: default                # RevNM ONNX model (tools/export_onnx.py) for the hybrid controller:
+                              # default (shipped for the machine), a path, or none
+model_refresh: 2.0            # s between checks of the model file for a new deploy; 0: never
 telemetry: null               # CSV path (one row per tick); DIR/ or auto (working folder):
                               # a new telemetry-<UTC time>-<epoch>.csv per run; null: none
 epoch: random                 # random (PROTOCOL.md) or a fixed int for reproducible tests
@@ -27,6 +30,7 @@ control:                      # revnm.control.ControlLoop.from_config
     laps: 2
   controller:
     kind: pd_compensated      # pd (manufacturer baseline) | pd_compensated (Deng, Yao, Ma 2017)
+                              # | hybrid (RevNM eq 16-21 + PD: tuned gains in configs/tuned/)
     kp: {boom: 20.0, arm: 15.0}   # u per rad
     kd: {boom: 0.2, arm: 0.1}     # u per rad/s
     scale: {boom: 1.0, arm: 0.5}  # share of the dead zone compensated (arm load overruns)
