@@ -198,6 +198,10 @@ def derive_rng(seed: int, *purpose: int) -> random.Random:
 # --- parsing -------------------------------------------------------------------------------
 
 
+MAX_FAULTS = 64
+"""Faults per scenario: the record's ``fault_mask`` is one uint64, a bit per fault."""
+
+
 def load_scenario(path: str | Path, joints: Sequence[str], period: float) -> tuple[FaultSpec, ...]:
     """Read a scenario file ``{faults: [...]}``; errors name the file, key and reason."""
     return parse_scenario(load_yaml(path), path, joints, period)
@@ -218,6 +222,12 @@ def parse_scenario(
         raw = []
     if not isinstance(raw, list):
         raise root.error("faults", f"must be a list of faults, got {type(raw).__name__}")
+    if len(raw) > MAX_FAULTS:
+        raise root.error(
+            "faults",
+            f"{len(raw)} faults, at most {MAX_FAULTS} per scenario (the record keeps one bit "
+            "per fault): split the run into sessions",
+        )
     root.done()
     prefix = root.key("faults")
     return tuple(

@@ -79,7 +79,8 @@ def record_fields(
         f.append((f"true_spool_{j}", "<f8", "", f"{j} true spool position"))
     f += [
         ("true_displacement", "<f8", "", "true pump displacement fraction"),
-        ("fault_mask", "<i8", "", "bit i: scenario fault i active (see sidecar faults)"),
+        # unsigned: bit 63 (the 64th fault) overflowed the signed column and ended the run
+        ("fault_mask", "<u8", "", "bit i: scenario fault i active (see sidecar faults)"),
         ("valve_stuck", "<i8", "", "bit j: joint j's spool stuck"),
         ("pump_failed", "u1", "", "pump failure active"),
         ("received", "<i8", "", "datagrams delivered to the cab link, cumulative"),

@@ -1,0 +1,975 @@
+"""Reliability campaign (issue 7, first part): real revnm-hil and revnm-daemon processes on
+loopback, one command, a JSON and a Markdown report.
+
+Every item runs `ClosedLoopSession` (lockstep pacing: simulated time, the cab watchdog of
+250 ms = 5 periods of 50 ms, every fault window on simulated time) and reads what happened
+from the HIL record (`u_boom`, `u_arm`: the valve command applied over each period;
+`sim_time`, s) and the daemon's telemetry and JSON log. "Neutral" means `u_boom == u_arm ==
+0` in the record. Each item returns a JSON-able dict with its measured values and a list of
+checks ``{"name", "goal", "value", "passed"}``.
+
+1. ``link_loss``: long sessions (the simulation circle, many laps), each with up to 63
+   outages (`MAX_WINDOWS_PER_SESSION`: a HIL bug stops one session at 63). N outages at random
+   instants (seeded): start = end of the previous outage + a gap drawn in [3, 5] s (room to
+   re-arm: 20 states, then the ramp), duration in [0.5, 1.5] s, direction drawn among
+   cab->controller (``link.state off``), controller->cab (``link.command off``) and both,
+   written as timed windows of a HIL fault scenario (``reliability-link-loss.yaml`` in the
+   output folder). Measured per outage: latency = ``sim_time`` of the first neutral period at
+   or after the outage start minus the outage start (s). Goals: 100 % within 300 ms (the
+   distribution min / median / p99 / max is reported); the machine was driving just before;
+   neutral holds until the outage ends; after it the valves move again before the next
+   outage (resumed) and not earlier than 20 periods after the link came back (re-armed).
+2. ``kill``: R times in one session: SIGKILL the daemon mid-motion, restart it after 1 s,
+   then SIGTERM the new one mid-motion and restart again. kill -9 latency = ``sim_time`` of
+   the first neutral period minus ``sim_time`` of the first state the dead daemon never
+   answered (the period after the last one whose ``received`` counter grew), goal <= 300 ms;
+   the restarted daemon's telemetry has hold only before its first drive, which comes at
+   its 20th accepted state or later, and the record stays neutral from the kill until then.
+   SIGTERM: the daemon exits 0 and logs ``stopped``, and the first neutral period after it is
+   a *hold* applied by the cab (``cab_mode == 1``), not a watchdog trip (``cab_mode == 0``):
+   the hold was sent before exit.
+3. ``auth``: HIL and daemon share a key file (32 random bytes; the HIL takes ``--key-file``,
+   the daemon ``key_file`` in its config). While the circle runs, the campaign forges with
+   the core codec (`revnm.protocol.encode`) and sends M of each: to the daemon, states
+   unsigned, signed with another key, replayed (the HIL's epoch and key with an old seq: the
+   receiver judges freshness on (epoch, seq), so this is what a byte-exact replay is to it),
+   and of a second live epoch; to the HIL, commands unsigned, signed with another key,
+   replayed (an early command of the daemon: its fixed epoch, seq and ack 0..4), with a
+   stale ack (the HIL's current k, from its control socket, minus 100) and acking another
+   cab epoch. Every forged drive carries a marker command (0.77, -0.77)
+   and a seq >= 4e9. Goals: 100 % rejected (the daemon's telemetry holds only the HIL's
+   epoch, the record never applies the marker nor a forged seq) and counted (the daemon's
+   ``stopped`` log counters, the HIL's control-socket ``dropped`` counters, by reason, each
+   grew by at least the number sent of that kind, and the kernel dropped none:
+   ``/proc/net/udp``), the session keeps running, and the key's bytes (raw, hex lower and
+   upper case) appear in no log, telemetry, record or sidecar file. Then, measured but not
+   a check: correctly signed drives from a second live controller epoch acking the cab's
+   current state (PROTOCOL.md has no rule against them): the periods applied are reported
+   under ``findings``.
+4. ``fuzz``: an unauthenticated session (so the datagrams reach the decoder). F datagrams to
+   each receiver: half random bytes (0..1300 bytes), half mutations of valid datagrams of a
+   foreign epoch (bit flips, truncation, insertion, byte overwrite, splice), sent in batches
+   of 25 with a 1 ms sleep between. Goals: no crash (both processes alive, exit 0), no hang
+   (the session advances after the fuzz), valid traffic still answered (the daemon is still
+   running the task or finished it, and the HIL still applies its commands), and all
+   counted: the receiver's drop counters grew by the number sent minus those the kernel
+   dropped (``/proc/net/udp``), and for the HIL minus those that decode as valid (a
+   foreign-epoch hold is applied, PROTOCOL.md: neutral is always safe).
+
+Usage: tools/reliability.py [--quick] [--only ITEM ...] [--seed 0] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import platform
+import random
+import secrets
+import signal
+import socket
+import sys
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from revnm.protocol import (
+    CommandMessage,
+    DecodeError,
+    Mode,
+    StateMessage,
+    StatusBits,
+    decode,
+    encode,
+)
+from revnm_tools.closed_loop import PERIOD, ClosedLoopSession, read_telemetry
+
+GOAL_NEUTRAL_S = 0.3
+"""s: valves neutral within this much simulated time of a loss of commands."""
+ARMING_STATES = 20
+"""PROTOCOL.md, Arming: consecutive good states before drive."""
+MARKER_U = {"boom": 0.77, "arm": -0.77}
+"""Normalised command carried by every forged drive: never seen in a genuine record."""
+FORGED_SEQ = 4_000_000_000
+"""seq of forged commands (>= this): a genuine daemon never gets there in a campaign."""
+
+Check = dict[str, Any]
+
+
+def check(name: str, goal: str, value: Any, passed: bool) -> Check:
+    """One line of the report: what was checked, the goal, the measured value, pass/fail."""
+    return {"name": name, "goal": goal, "value": value, "passed": bool(passed)}
+
+
+def _neutral(rows: np.ndarray) -> np.ndarray:
+    return (rows["u_boom"] == 0.0) & (rows["u_arm"] == 0.0)
+
+
+def _first_period_after(rows: np.ndarray, t: float) -> int:
+    """Index of the first period whose sample instant is at or after `t` (s, simulated)."""
+    return int(np.argmax(rows["sim_time"] >= t))
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    """min / median / p99 / max of `values` (s), None when empty."""
+    if not values:
+        return {"min": None, "median": None, "p99": None, "max": None, "n": 0}
+    a = np.asarray(values)
+    return {
+        "min": float(a.min()),
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+async def _wait_sim_time(session: ClosedLoopSession, t: float, timeout: float) -> None:
+    """Wait until the HIL record reaches simulated time `t` (s)."""
+    async with asyncio.timeout(timeout):
+        while True:
+            if session.hil.proc is not None and session.hil.proc.returncode is not None:
+                raise RuntimeError(f"revnm-hil exited: {session.hil.stderr_text()[-2000:]}")
+            try:
+                rows = session.rows()
+            except (OSError, ValueError):  # the header may be rewritten under us
+                rows = np.empty(0)
+            if rows.size and rows["sim_time"][-1] >= t:
+                return
+            await asyncio.sleep(0.2)
+
+
+def _long_task(laps: int) -> dict[str, Any]:
+    return {"kind": "circle", "preset": "simulation", "laps": laps}
+
+
+def _udp_drops(port: int) -> int:
+    """Datagrams the kernel dropped at the UDP socket bound to `port` (/proc/net/udp)."""
+    total = 0
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            if int(fields[1].split(":")[1], 16) == port:
+                total += int(fields[-1])
+    return total
+
+
+# --- 1. link loss at random instants -----------------------------------------------------------
+
+
+def link_loss_schedule(n: int, seed: int) -> list[dict[str, Any]]:
+    """N outages (start, end in s of simulated time, target) drawn from `seed`."""
+    rng = random.Random(seed)
+    outages, t = [], rng.uniform(8.0, 10.0)  # the first after arming and the ramp
+    for _ in range(n):
+        duration = rng.uniform(0.5, 1.5)
+        target = rng.choice(["link.state", "link.command", "link.both"])
+        outages.append(
+            {"target": target, "type": "off", "start": round(t, 4), "end": round(t + duration, 4)}
+        )
+        t += duration + rng.uniform(3.0, 5.0)
+    return outages
+
+
+MAX_WINDOWS_PER_SESSION = 63
+"""Timed fault windows per HIL session. The record's ``fault_mask`` is an int64 with bit i
+for fault i, and the HIL dies (internal_error, OverflowError) when fault 63 becomes active
+(see tests/tools/test_reliability.py, the xfail reproduction), so the campaign runs N
+outages as consecutive sessions of at most 63 each."""
+
+
+def _analyse_outages(rows: np.ndarray, outages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per outage of one session: latency to neutral (s), re-arm periods (see docstring)."""
+    neutral = _neutral(rows)
+    per: list[dict[str, Any]] = []
+    for i, o in enumerate(outages):
+        k0 = _first_period_after(rows, o["start"])
+        k1 = _first_period_after(rows, o["end"])
+        last = i + 1 == len(outages)
+        k_next = rows.size if last else _first_period_after(rows, outages[i + 1]["start"])
+        k_neutral = k0 + int(np.argmax(neutral[k0:k1])) if neutral[k0:k1].any() else None
+        driving = np.flatnonzero(~neutral[k1:k_next])
+        k_drive = k1 + int(driving[0]) if driving.size else None
+        latency = None
+        if k_neutral is not None:
+            latency = round(float(rows["sim_time"][k_neutral]) - o["start"], 6)
+        per.append(
+            {
+                **o,
+                "driving_before": bool(not neutral[k0 - 1]),
+                "latency_s": latency,
+                "neutral_until_end": bool(k_neutral is not None and neutral[k_neutral:k1].all()),
+                "rearm_periods": None if k_drive is None else k_drive - k1,
+            }
+        )
+    return per
+
+
+async def _link_loss_session(
+    out: Path, outages: list[dict[str, Any]], seed: int
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """One lockstep session with the `outages` as timed windows; (per outage, session info)."""
+    out.mkdir(parents=True, exist_ok=True)
+    scenario = out / "reliability-link-loss.yaml"
+    scenario.write_text(
+        yaml.safe_dump(
+            {"description": f"{len(outages)} outages, seed {seed}", "faults": outages},
+            sort_keys=False,
+        )
+    )
+    t_end = outages[-1]["end"] + 3.0
+    laps = int(t_end / 10.0) + 5  # 10 s per lap; the clock stops while holding
+    wall0 = time.monotonic()
+    async with ClosedLoopSession(
+        out, hil_args=("--scenario", str(scenario), "--seed", str(seed)), task=_long_task(laps)
+    ) as session:
+        await session.wait_for_state(session.daemons[0], "running")
+        await _wait_sim_time(session, t_end, timeout=60 + 2.0 * t_end)
+    rows = session.rows()
+    info = {
+        "wall_s": round(time.monotonic() - wall0, 2),
+        "sim_s": float(rows["sim_time"][-1]),
+        "lockstep_timeouts": int(rows["lockstep_timeouts"][-1]),
+        "exit_codes": session.exit_codes,
+        "record": str(session.record),
+    }
+    return _analyse_outages(rows, outages), info
+
+
+async def link_loss(out: Path, n: int = 1000, seed: int = 0) -> dict[str, Any]:
+    """Item 1 (module docstring): N timed outages, at most 63 per lockstep session."""
+    out.mkdir(parents=True, exist_ok=True)
+    outages = link_loss_schedule(n, seed)
+    wall0 = time.monotonic()
+    per: list[dict[str, Any]] = []
+    sessions: list[dict[str, Any]] = []
+    for c, first in enumerate(range(0, n, MAX_WINDOWS_PER_SESSION)):
+        chunk = outages[first : first + MAX_WINDOWS_PER_SESSION]
+        # rebased so each session starts its first outage as the schedule's first one
+        shift = chunk[0]["start"] - outages[0]["start"]
+        local = [
+            dict(o, start=round(o["start"] - shift, 4), end=round(o["end"] - shift, 4))
+            for o in chunk
+        ]
+        try:
+            results, info = await _link_loss_session(out / f"session-{c:02d}", local, seed + c)
+        except (RuntimeError, TimeoutError) as exc:  # counted as failed outages, not fatal
+            results = [
+                dict(
+                    o,
+                    driving_before=False,
+                    latency_s=None,
+                    neutral_until_end=False,
+                    rearm_periods=None,
+                )
+                for o in local
+            ]
+            info = {"error": repr(exc)[-1500:]}
+        per += [
+            dict(r, session=c, schedule_start=o["start"])
+            for r, o in zip(results, chunk, strict=True)
+        ]
+        sessions.append(info)
+    wall = time.monotonic() - wall0
+    exit_codes = [code for info in sessions for code in info.get("exit_codes", [1])]
+    latencies = [p["latency_s"] for p in per if p["latency_s"] is not None]
+    within = sum(p["latency_s"] is not None and p["latency_s"] <= GOAL_NEUTRAL_S for p in per)
+    resumed = sum(p["rearm_periods"] is not None for p in per)
+    rearmed = sum(
+        p["rearm_periods"] is not None and p["rearm_periods"] >= ARMING_STATES for p in per
+    )
+    by_target = {
+        t: _stats([p["latency_s"] for p in per if p["target"] == t and p["latency_s"] is not None])
+        for t in ("link.state", "link.command", "link.both")
+    }
+    failures = [
+        p
+        for p in per
+        if not (
+            p["driving_before"]
+            and p["neutral_until_end"]
+            and p["latency_s"] is not None
+            and p["latency_s"] <= GOAL_NEUTRAL_S
+            and p["rearm_periods"] is not None
+            and p["rearm_periods"] >= ARMING_STATES
+        )
+    ]
+    checks = [
+        check(
+            "neutral within 300 ms of the outage start",
+            "100 %",
+            f"{100 * within / n:.1f} % ({within}/{n})",
+            within == n,
+        ),
+        check(
+            "driving just before each outage",
+            "100 %",
+            f"{sum(p['driving_before'] for p in per)}/{n}",
+            all(p["driving_before"] for p in per),
+        ),
+        check(
+            "neutral until the outage ends",
+            "100 %",
+            f"{sum(p['neutral_until_end'] for p in per)}/{n}",
+            all(p["neutral_until_end"] for p in per),
+        ),
+        check("resumed driving before the next outage", "100 %", f"{resumed}/{n}", resumed == n),
+        check(
+            "re-armed: drive >= 20 periods after the link is back",
+            "100 %",
+            f"{rearmed}/{n}",
+            rearmed == n,
+        ),
+        check(
+            "processes ended cleanly",
+            "exit 0",
+            f"{sum(c == 0 for c in exit_codes)}/{len(exit_codes)}",
+            all(c == 0 for c in exit_codes),
+        ),
+    ]
+    return {
+        "n": n,
+        "seed": seed,
+        "wall_s": round(wall, 2),
+        "sessions": sessions,
+        "sim_s": sum(info.get("sim_s", 0.0) for info in sessions),
+        "latency_s": _stats(latencies),
+        "latency_by_target_s": by_target,
+        "rearm_periods": _stats(
+            [float(p["rearm_periods"]) for p in per if p["rearm_periods"] is not None]
+        ),
+        "lockstep_timeouts": sum(info.get("lockstep_timeouts", 0) for info in sessions),
+        "failures": failures[:20],
+        "n_failures": len(failures),
+        "checks": checks,
+    }
+
+
+# --- 2. kill -9 and SIGTERM --------------------------------------------------------------------
+
+
+async def kill_restart(out: Path, repeats: int = 5, seed: int = 0) -> dict[str, Any]:
+    """Item 2 (module docstring): kill -9 / restart / SIGTERM / restart, `repeats` times."""
+    out.mkdir(parents=True, exist_ok=True)
+    rng = random.Random(seed)
+    kills: list[dict[str, Any]] = []
+    terms: list[dict[str, Any]] = []
+    wall0 = time.monotonic()
+    # 20 laps (200 s): each restart begins the task anew; the daemon builds the whole
+    # reference at start (about 10 ms per lap), so no more than needed
+    async with ClosedLoopSession(out, task=_long_task(20)) as session:
+        await session.wait_for_state(session.daemons[0], "running")
+        for repeat in range(repeats):
+            daemon = session.daemons[-1]
+            await asyncio.sleep(rng.uniform(0.3, 1.0))  # mid-motion, at a random instant
+            k_before = int((await session.hil.control({"cmd": "status"}))["k"])
+            daemon.signal(signal.SIGKILL)
+            code = await daemon.wait()
+            await asyncio.sleep(1.0)
+            restarted = await session.start_daemon()
+            kills.append(
+                {"k_before": k_before, "exit_code": code, "telemetry": len(session.daemons) - 1}
+            )
+            await session.wait_for_state(restarted, "running")
+            await asyncio.sleep(rng.uniform(0.3, 1.0))
+            k_term = int((await session.hil.control({"cmd": "status"}))["k"])
+            code = await restarted.stop(signal.SIGTERM)
+            terms.append(
+                {
+                    "k_before": k_term,
+                    "exit_code": code,
+                    "stopped_logged": bool(restarted.events("stopped")),
+                }
+            )
+            if repeat + 1 < repeats:  # the last SIGTERM needs no restart: saves a start
+                await asyncio.sleep(1.0)
+                again = await session.start_daemon()
+                await session.wait_for_state(again, "running")
+        await asyncio.sleep(1.5)  # a chunk of the record flushed past the last restart
+    wall = time.monotonic() - wall0
+    rows = session.rows()
+    neutral = _neutral(rows)
+    received = rows["received"]
+    for kill in kills:
+        k_b = kill["k_before"]
+        k_neutral = k_b + int(np.argmax(neutral[k_b:]))
+        grew = np.flatnonzero(np.diff(received[k_b - 1 : k_neutral + 1]) > 0)
+        # the last period whose command arrived; the next state was never answered
+        k_unanswered = k_b - 1 + int(grew[-1]) + 1 if grew.size else k_b
+        tel = read_telemetry(session.telemetry(kill["telemetry"]))
+        drives = np.flatnonzero(tel["mode"] == "drive")
+        first_drive = int(drives[0]) if drives.size else None
+        later = np.flatnonzero(~neutral[k_neutral:])
+        kill.update(
+            {
+                "latency_s": round(
+                    float(rows["sim_time"][k_neutral] - rows["sim_time"][k_unanswered]), 6
+                ),
+                "latency_upper_s": round(
+                    float(rows["sim_time"][k_neutral] - rows["sim_time"][k_b]), 6
+                ),
+                "restart_first_drive_index": first_drive,
+                "restart_hold_before_drive": bool(
+                    first_drive is not None and np.all(tel["mode"][:first_drive] == "hold")
+                ),
+                "neutral_periods_until_drive": int(later[0]) if later.size else None,
+            }
+        )
+    for term in terms:
+        k_b = term["k_before"]
+        k_neutral = k_b + int(np.argmax(neutral[k_b:]))
+        term["first_neutral_cab_mode"] = int(rows["cab_mode"][k_neutral])
+        term["latency_upper_s"] = round(
+            float(rows["sim_time"][k_neutral] - rows["sim_time"][k_b]), 6
+        )
+    kl = [k["latency_s"] for k in kills]
+    checks = [
+        check(
+            "kill -9: neutral within 300 ms",
+            "100 %",
+            f"{sum(v <= GOAL_NEUTRAL_S for v in kl)}/{len(kl)}, max {max(kl):.3f} s",
+            all(v <= GOAL_NEUTRAL_S for v in kl),
+        ),
+        check(
+            "restart: hold until drive at accepted state >= 20",
+            "100 %",
+            [k["restart_first_drive_index"] for k in kills],
+            all(
+                k["restart_hold_before_drive"]
+                and k["restart_first_drive_index"] >= ARMING_STATES - 1
+                for k in kills
+            ),
+        ),
+        check(
+            "restart: valves neutral from the kill until the new run drives",
+            "100 %",
+            [k["neutral_periods_until_drive"] for k in kills],
+            all(
+                k["neutral_periods_until_drive"] is not None
+                and k["neutral_periods_until_drive"] >= ARMING_STATES
+                for k in kills
+            ),
+        ),
+        check(
+            "SIGTERM: exit 0 and 'stopped' logged",
+            "100 %",
+            [(t["exit_code"], t["stopped_logged"]) for t in terms],
+            all(t["exit_code"] == 0 and t["stopped_logged"] for t in terms),
+        ),
+        check(
+            "SIGTERM: hold applied by the cab before any watchdog trip",
+            "cab_mode 1",
+            [t["first_neutral_cab_mode"] for t in terms],
+            all(t["first_neutral_cab_mode"] == 1 for t in terms),
+        ),
+    ]
+    return {
+        "repeats": repeats,
+        "seed": seed,
+        "wall_s": round(wall, 2),
+        "kills": kills,
+        "terms": terms,
+        "exit_codes": session.exit_codes,
+        "checks": checks,
+    }
+
+
+# --- 3. authentication -------------------------------------------------------------------------
+
+
+def _state(epoch: int, seq: int, t: float) -> StateMessage:
+    return StateMessage(
+        epoch=epoch,
+        seq=seq,
+        t=t,
+        q={"boom": 0.1, "arm": -1.7},
+        u={"boom": 0.0, "arm": 0.0},
+        status=StatusBits(1),
+    )
+
+
+def _drive(epoch: int, seq: int, ack: tuple[int, int]) -> CommandMessage:
+    return CommandMessage(epoch=epoch, seq=seq, t=0.0, ack=ack, mode=Mode.DRIVE, u=MARKER_U)
+
+
+class _Sender:
+    """A plain UDP socket sending forged datagrams to loopback ports."""
+
+    def __init__(self) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sent: Counter[str] = Counter()
+
+    async def send(self, kind: str, data: bytes, port: int) -> None:
+        self.sock.sendto(data, ("127.0.0.1", port))
+        self.sent[kind] += 1
+        if self.sent.total() % 50 == 0:
+            await asyncio.sleep(0.002)  # paced: the receivers' buffers must not overflow
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+PROBE_U = {"boom": 0.55, "arm": -0.55}
+"""Command of the second-controller probe (apart from `MARKER_U`, which must never apply)."""
+
+
+async def _second_controller_probe(
+    session: ClosedLoopSession, sender: _Sender, key: bytes, hil_epoch: int, count: int
+) -> dict[str, Any]:
+    """Correctly signed drives of a second controller epoch acking the cab's current state.
+
+    PROTOCOL.md's freshness at the cab has no rule against a second live controller epoch,
+    so these may be applied: measured (periods applied, in the report's findings), not a
+    rejection check.
+    """
+    second = secrets.randbelow(2**62) + 1
+    sent = 0
+    for _ in range(count):
+        # the HIL moves on while the status reply travels: ack the next 30 states too, so a
+        # few are among its 3 most recent when they arrive (seq ascending, all fresh)
+        k = int((await session.hil.control({"cmd": "status"}))["k"])
+        for j in range(30):
+            drive = CommandMessage(
+                epoch=second,
+                seq=3_000_000_000 + sent,
+                t=0.0,
+                ack=(hil_epoch, k + j),
+                mode=Mode.DRIVE,
+                u=PROBE_U,
+            )
+            await sender.send("probe_second_epoch", encode(drive, key), session.hil.port)
+            sent += 1
+    return {"sent": sent}
+
+
+def _daemon_stopped_counters(session: ClosedLoopSession) -> dict[str, int]:
+    """The daemon's link drop counters from its `stopped` log line (SIGTERM)."""
+    stopped = session.daemons[0].events("stopped")
+    return dict(stopped[-1].get("link_dropped", {})) if stopped else {}
+
+
+async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, Any]:
+    """Item 3 (module docstring): forged datagrams against both authenticated receivers."""
+    out.mkdir(parents=True, exist_ok=True)
+    rng = random.Random(seed)
+    key = secrets.token_bytes(32)
+    key_file = out / "link.key"
+    key_file.write_bytes(key)
+    key_file.chmod(0o600)
+    other_key = secrets.token_bytes(32)
+    daemon_epoch = rng.randrange(1, 2**62)
+    session = ClosedLoopSession(out, hil_args=("--key-file", str(key_file)), task=_long_task(100))
+    config = yaml.safe_load(session.config.read_text())
+    config.update(key_file=str(key_file), epoch=daemon_epoch)
+    session.config.write_text(yaml.safe_dump(config, sort_keys=False))
+    sender = _Sender()
+    wall0 = time.monotonic()
+    try:
+        async with session:
+            daemon = session.daemons[0]
+            await session.wait_for_state(daemon, "running")
+            hil_epoch = int(
+                session.hil.ready.get("epoch")
+                or json.loads(session.record.with_suffix(".json").read_text())["epoch"]
+            )
+            before = await session.hil.control({"cmd": "status"})
+            kernel0 = (_udp_drops(session.controller_port), _udp_drops(session.hil.port))
+            foreign = rng.randrange(1, 2**62)
+            dport, hport = session.controller_port, session.hil.port
+            for i in range(m):
+                k = int(before["k"]) + i
+                await sender.send("d_unsigned", encode(_state(hil_epoch, k + 10**6, 0.0)), dport)
+                await sender.send(
+                    "d_wrong_key", encode(_state(hil_epoch, k + 10**6, 0.0), other_key), dport
+                )
+                await sender.send("d_replayed", encode(_state(hil_epoch, i % 5, 0.0), key), dport)
+                await sender.send("d_second_epoch", encode(_state(foreign, i, 0.0), key), dport)
+                # the HIL's k right now: its state seq only grows, so k - 100 is never recent
+                k = int((await session.hil.control({"cmd": "status"}))["k"])
+                seq = FORGED_SEQ + i
+                current = (hil_epoch, k)
+                await sender.send("h_unsigned", encode(_drive(foreign, seq, current)), hport)
+                await sender.send(
+                    "h_wrong_key", encode(_drive(foreign, seq, current), other_key), hport
+                )
+                # an old command of the genuine daemon: its epoch, an early seq and ack
+                await sender.send(
+                    "h_replayed",
+                    encode(_drive(daemon_epoch, i % 5, (hil_epoch, i % 5)), key),
+                    hport,
+                )
+                await sender.send(
+                    "h_stale_ack",
+                    encode(_drive(foreign, seq, (hil_epoch, max(0, k - 100))), key),
+                    hport,
+                )
+                await sender.send(
+                    "h_foreign_ack", encode(_drive(foreign, seq, (foreign, k)), key), hport
+                )
+            await asyncio.sleep(1.0)
+            after = await session.hil.control({"cmd": "status"})
+            kernel1 = (_udp_drops(session.controller_port), _udp_drops(session.hil.port))
+            still_running = daemon.proc.returncode is None and not daemon.events("stopped")
+            sup_state = [e.get("state") for e in daemon.events("supervisor")][-1]
+            probe = await _second_controller_probe(session, sender, key, hil_epoch, m // 10 + 1)
+            await asyncio.sleep(1.5)  # the probe's periods flushed to the record
+    finally:
+        sender.close()
+    wall = time.monotonic() - wall0
+    d_drop = Counter(_daemon_stopped_counters(session))
+    h_drop = Counter(after["dropped"]) - Counter(before["dropped"])
+    sent = sender.sent
+    expect_daemon = {
+        "bad_tag|missing_tag (unsigned, wrong key)": (
+            d_drop["bad_tag"] + d_drop["missing_tag"],
+            sent["d_unsigned"] + sent["d_wrong_key"],
+        ),
+        "stale|duplicate (replayed)": (d_drop["stale"] + d_drop["duplicate"], sent["d_replayed"]),
+        "foreign_epoch (second live epoch)": (d_drop["foreign_epoch"], sent["d_second_epoch"]),
+    }
+    # a replayed command acking a current state is dropped as stale/duplicate or stale_ack
+    expect_hil = {
+        "bad_tag|missing_tag (unsigned, wrong key)": (
+            h_drop["bad_tag"] + h_drop["missing_tag"],
+            sent["h_unsigned"] + sent["h_wrong_key"],
+        ),
+        "stale|duplicate|stale_ack|awaiting_hold (replayed, stale ack)": (
+            h_drop["stale"] + h_drop["duplicate"] + h_drop["stale_ack"] + h_drop["awaiting_hold"],
+            sent["h_replayed"] + sent["h_stale_ack"],
+        ),
+        "foreign_ack": (h_drop["foreign_ack"], sent["h_foreign_ack"]),
+    }
+    tel = read_telemetry(session.telemetry())
+    rows = session.rows()
+    marker = (rows["u_boom"] == MARKER_U["boom"]) | (rows["u_arm"] == MARKER_U["arm"])
+    forged_applied = int(marker.sum() + (rows["command_seq"] >= FORGED_SEQ).sum())
+    probe["applied_periods"] = int(
+        ((rows["u_boom"] == PROBE_U["boom"]) & (rows["u_arm"] == PROBE_U["arm"])).sum()
+    )
+    leaks = _key_leaks(key, out, session)
+    checks = [
+        *(
+            check(f"daemon counted {name}", f">= {want}", got, got >= want)
+            for name, (got, want) in expect_daemon.items()
+        ),
+        *(
+            check(f"HIL counted {name}", f">= {want}", got, got >= want)
+            for name, (got, want) in expect_hil.items()
+        ),
+        check(
+            "daemon accepted no forged state (telemetry epochs)",
+            "only the HIL's",
+            sorted({int(e) for e in tel["epoch"]} - {hil_epoch}),
+            set(tel["epoch"]) == {hil_epoch},
+        ),
+        check(
+            "HIL applied no forged drive (record)", "0 periods", forged_applied, forged_applied == 0
+        ),
+        check(
+            "kernel dropped none of the forged datagrams",
+            "0",
+            [b - a for a, b in zip(kernel0, kernel1, strict=True)],
+            kernel1 == kernel0,
+        ),
+        check(
+            "session kept running (task running or done)",
+            "running / done",
+            sup_state,
+            still_running and sup_state in ("running", "done"),
+        ),
+        check("key bytes in no log / telemetry / record", "0 files", leaks, not leaks),
+        check(
+            "processes ended cleanly",
+            "exit 0",
+            session.exit_codes,
+            all(c == 0 for c in session.exit_codes),
+        ),
+    ]
+    return {
+        "per_kind_sent": dict(sent),
+        "seed": seed,
+        "wall_s": round(wall, 2),
+        "daemon_dropped": dict(d_drop),
+        "hil_dropped_delta": dict(h_drop),
+        "second_controller_epoch": probe,
+        "findings": [
+            f"the cab applied {probe['applied_periods']} periods of drive from a second, "
+            f"live controller epoch acking its current state ({probe['sent']} sent): "
+            "PROTOCOL.md has no rule against it (only the HMAC key keeps it out)"
+        ],
+        "checks": checks,
+    }
+
+
+def _key_leaks(key: bytes, out: Path, session: ClosedLoopSession) -> list[str]:
+    """Files / streams (never the key file itself) containing the key raw or as hex."""
+    needles = [key, key.hex().encode(), key.hex().upper().encode()]
+    blobs = {
+        f"{p.name}": p.read_bytes() for p in out.rglob("*") if p.is_file() and p.name != "link.key"
+    }
+    for i, proc in enumerate([session.hil, *session.daemons]):
+        blobs[f"stderr:{proc.name}:{i}"] = proc.stderr_text().encode()
+        blobs[f"stdout:{proc.name}:{i}"] = proc.stdout.encode()
+    return sorted(name for name, blob in blobs.items() if any(n in blob for n in needles))
+
+
+# --- 4. fuzzing --------------------------------------------------------------------------------
+
+
+def _mutate(rng: random.Random, data: bytes, pool: list[bytes]) -> bytes:
+    """One random mutation of `data`: bit flips, truncation, insertion, overwrite, splice."""
+    b = bytearray(data)
+    op = rng.randrange(5)
+    if op == 0:
+        for _ in range(rng.randint(1, 8)):
+            i = rng.randrange(len(b))
+            b[i] ^= 1 << rng.randrange(8)
+    elif op == 1:
+        del b[rng.randrange(len(b)) :]
+    elif op == 2:
+        i = rng.randrange(len(b) + 1)
+        b[i:i] = rng.randbytes(rng.randint(1, 16))
+    elif op == 3:
+        i = rng.randrange(len(b))
+        b[i] = rng.choice([0x00, 0x7F, 0x80, 0xC0, 0xC1, 0xCA, 0xCB, 0xD4, 0xDE, 0xDF, 0xFF])
+    else:
+        other = rng.choice(pool)
+        b = b[: rng.randrange(len(b) + 1)] + other[rng.randrange(len(other)) :]
+    return bytes(b)
+
+
+def fuzz_datagrams(rng: random.Random, n: int, valid: list[bytes]) -> list[bytes]:
+    """N fuzz datagrams: half random bytes, half mutations of `valid`."""
+    result = []
+    for i in range(n):
+        if i % 2 == 0:
+            result.append(rng.randbytes(rng.randint(0, 1300)))
+        else:
+            result.append(_mutate(rng, rng.choice(valid), valid))
+    return result
+
+
+def _decodes(data: bytes) -> bool:
+    """Whether `data` is a valid unauthenticated datagram (the receiver may accept it)."""
+    try:
+        decode(data)
+    except DecodeError:
+        return False
+    return True
+
+
+async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
+    """Item 4 (module docstring): `n` fuzz datagrams to each of the daemon and the HIL."""
+    out.mkdir(parents=True, exist_ok=True)
+    rng = random.Random(seed)
+    foreign = rng.randrange(1, 2**62)
+    valid_states = [encode(_state(foreign, s, s * PERIOD)) for s in range(20)]
+    valid_cmds = [encode(_drive(foreign, FORGED_SEQ + s, (foreign, s))) for s in range(20)]
+    valid_cmds += [
+        encode(CommandMessage(epoch=foreign, seq=s, t=0.0, ack=(foreign, s), mode=Mode.HOLD))
+        for s in range(5)
+    ]
+    sender = _Sender()
+    wall0 = time.monotonic()
+    fuzz_wall: dict[str, float] = {}
+    async with ClosedLoopSession(out, task=_long_task(100)) as session:
+        daemon = session.daemons[0]
+        await session.wait_for_state(daemon, "running")
+        dport, hport = session.controller_port, session.hil.port
+        before = await session.hil.control({"cmd": "status"})
+        kernel0 = (_udp_drops(dport), _udp_drops(hport))
+        chunk = 10_000  # generated in chunks: 10^6 datagrams of up to 1.3 kB do not fit memory
+        decodable: Counter[str] = Counter()
+        for target, port, valid in (("daemon", dport, valid_states), ("hil", hport, valid_cmds)):
+            t0 = time.monotonic()
+            for start in range(0, n, chunk):
+                for j, data in enumerate(fuzz_datagrams(rng, min(chunk, n - start), valid)):
+                    sender.sock.sendto(data, ("127.0.0.1", port))
+                    sender.sent[target] += 1
+                    decodable[target] += _decodes(data)
+                    if j % 25 == 24:
+                        await asyncio.sleep(0.001)  # paced: let the receiver drain its buffer
+            fuzz_wall[target] = round(time.monotonic() - t0, 2)
+        await asyncio.sleep(1.0)
+        mid = await session.hil.control({"cmd": "status"})
+        await asyncio.sleep(1.0)
+        after = await session.hil.control({"cmd": "status"})
+        kernel1 = (_udp_drops(dport), _udp_drops(hport))
+        alive = daemon.proc.returncode is None and session.hil.proc.returncode is None
+        sup_state = [e.get("state") for e in daemon.events("supervisor")][-1]
+    sender.close()
+    wall = time.monotonic() - wall0
+    d_drop = _daemon_stopped_counters(session)
+    h_drop = Counter(after["dropped"]) - Counter(before["dropped"])
+    kernel = [b - a for a, b in zip(kernel0, kernel1, strict=True)]
+    d_counted, h_counted = sum(d_drop.values()), h_drop.total()
+    # a fuzz datagram that decodes may pass (a foreign hold is always applied): not a drop
+    d_valid, h_valid = decodable["daemon"], decodable["hil"]
+    checks = [
+        check("no crash: both processes alive after the fuzz", "alive", alive, alive),
+        check(
+            "no hang: the HIL still advances and applies commands",
+            "> 0 periods in 1 s",
+            int(after["k"]) - int(mid["k"]),
+            int(after["k"]) > int(mid["k"]) and int(after["applied"]) > int(mid["applied"]),
+        ),
+        check(
+            "valid traffic still answered: the daemon runs or finished the task",
+            "running / done",
+            sup_state,
+            sup_state in ("running", "done"),
+        ),
+        check(
+            "daemon: every fuzz datagram counted",
+            f">= {n} - kernel drops {kernel[0]}",
+            d_counted,
+            d_counted >= n - kernel[0],
+        ),
+        check(
+            "HIL: every fuzz datagram counted (but decodable ones)",
+            f">= {n} - kernel drops {kernel[1]} - decodable {h_valid}",
+            h_counted,
+            h_counted >= n - kernel[1] - h_valid,
+        ),
+        check(
+            "processes ended cleanly",
+            "exit 0",
+            session.exit_codes,
+            all(c == 0 for c in session.exit_codes),
+        ),
+    ]
+    return {
+        "n_per_receiver": n,
+        "seed": seed,
+        "wall_s": round(wall, 2),
+        "fuzz_wall_s": fuzz_wall,
+        "daemon_dropped": d_drop,
+        "hil_dropped_delta": dict(h_drop),
+        "kernel_drops": kernel,
+        "decodable": {"daemon": d_valid, "hil": h_valid},
+        "checks": checks,
+    }
+
+
+# --- campaign and report -----------------------------------------------------------------------
+
+SIZES = {  # (full, quick)
+    "link_loss": (1000, 12),
+    "kill": (5, 1),
+    "auth": (500, 40),
+    "fuzz": (10**6, 10**4),
+}
+ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
+    "link_loss": link_loss,
+    "kill": kill_restart,
+    "auth": authentication,
+    "fuzz": fuzzing,
+}
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version  # noqa: PLC0415
+
+    result = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("revnm", "revnm-hil", "revnm-daemon", "revnm-tools", "numpy", "msgpack"):
+        with contextlib.suppress(PackageNotFoundError):  # not every package is installed
+            result[name] = version(name)
+    return result
+
+
+async def run_campaign(
+    out: Path, *, quick: bool = False, only: list[str] | None = None, seed: int = 0
+) -> dict[str, Any]:
+    """Run the selected items into `out` and write report.json / report.md there."""
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {
+        "seed": seed,
+        "quick": quick,
+        "versions": _versions(),
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "items": {},
+    }
+    wall0 = time.monotonic()
+    for name in only or list(ITEMS):
+        size = SIZES[name][1 if quick else 0]
+        t0 = time.monotonic()
+        try:
+            result = await ITEMS[name](out / name, size, seed)
+        except Exception as exc:  # an item failing is a result, not the end of the campaign
+            result = {
+                "error": repr(exc),
+                "checks": [check("item ran to the end", "no error", repr(exc)[:200], False)],
+            }
+        result["item_wall_s"] = round(time.monotonic() - t0, 2)
+        report["items"][name] = result
+    report["wall_s"] = round(time.monotonic() - wall0, 2)
+    report["passed"] = all(c["passed"] for r in report["items"].values() for c in r["checks"])
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    (out / "report.md").write_text(markdown(report))
+    return report
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """The report's table: item, check, goal, measured, pass/fail."""
+    lines = [
+        f"# Reliability campaign (seed {report['seed']}, "
+        f"{'quick' if report['quick'] else 'full'}, {report['wall_s']:.0f} s)",
+        "",
+        "| item | check | goal | measured | result |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for name, result in report["items"].items():
+        for c in result["checks"]:
+            value = str(c["value"]).replace("|", "/")
+            if len(value) > 80:
+                value = value[:77] + "..."
+            lines.append(
+                f"| {name} | {c['name']} | {c['goal']} | {value} | "
+                f"{'pass' if c['passed'] else '**FAIL**'} |"
+            )
+    findings = [(n, f) for n, r in report["items"].items() for f in r.get("findings", [])]
+    lines += [""] * bool(findings) + [f"- finding ({n}): {f}" for n, f in findings]
+    ll = report["items"].get("link_loss", {}).get("latency_s")
+    if ll and ll.get("n"):
+        lines += [
+            "",
+            f"link loss latency to neutral, s: min {ll['min']:.3f}, median "
+            f"{ll['median']:.3f}, p99 {ll['p99']:.3f}, max {ll['max']:.3f} (n {ll['n']})",
+        ]
+    walls = ", ".join(f"{n} {r.get('item_wall_s', 0):.0f} s" for n, r in report["items"].items())
+    lines += ["", f"wall time per item: {walls}", ""]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI: run the campaign, print the Markdown table; exit 1 if any check failed."""
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--quick", action="store_true", help="CI size (about a minute)")
+    parser.add_argument("--only", nargs="+", choices=list(ITEMS), help="items to run")
+    parser.add_argument("--seed", type=int, default=0, help="seed of every random draw")
+    parser.add_argument("--out", type=Path, default=None, help="folder for report and runs")
+    args = parser.parse_args(argv)
+    out = args.out or Path(tempfile.mkdtemp(prefix="revnm-reliability-"))
+    report = asyncio.run(run_campaign(out, quick=args.quick, only=args.only, seed=args.seed))
+    print(markdown(report))
+    print(f"report.json, report.md and the runs in {out}")
+    sys.exit(0 if report["passed"] else 1)
+
+
+if __name__ == "__main__":
+    main()
