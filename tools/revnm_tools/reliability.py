@@ -8,8 +8,8 @@ from the HIL record (`u_boom`, `u_arm`: the valve command applied over each peri
 0` in the record. Each item returns a JSON-able dict with its measured values and a list of
 checks ``{"name", "goal", "value", "passed"}``.
 
-1. ``link_loss``: long sessions (the simulation circle, many laps), each with up to 63
-   outages (`MAX_WINDOWS_PER_SESSION`: a HIL bug stops one session at 63). N outages at random
+1. ``link_loss``: long sessions (the simulation circle, many laps), each with up to 64
+   outages (`MAX_WINDOWS_PER_SESSION`: the faults a scenario can hold). N outages at random
    instants (seeded): start = end of the previous outage + a gap drawn in [3, 5] s (room to
    re-arm: 20 states, then the ramp), duration in [0.5, 1.5] s, direction drawn among
    cab->controller (``link.state off``), controller->cab (``link.command off``) and both,
@@ -90,6 +90,7 @@ from revnm.protocol import (
     decode,
     encode,
 )
+from revnm_hil.faults import MAX_FAULTS
 from revnm_tools.closed_loop import PERIOD, ClosedLoopSession, read_telemetry
 
 GOAL_NEUTRAL_S = 0.3
@@ -183,11 +184,11 @@ def link_loss_schedule(n: int, seed: int) -> list[dict[str, Any]]:
     return outages
 
 
-MAX_WINDOWS_PER_SESSION = 63
-"""Timed fault windows per HIL session. The record's ``fault_mask`` is an int64 with bit i
-for fault i, and the HIL dies (internal_error, OverflowError) when fault 63 becomes active
-(see tests/tools/test_reliability.py, the xfail reproduction), so the campaign runs N
-outages as consecutive sessions of at most 63 each."""
+MAX_WINDOWS_PER_SESSION = MAX_FAULTS
+"""Timed fault windows per HIL session: a scenario holds at most
+:data:`revnm_hil.faults.MAX_FAULTS` faults (the record keeps one bit per fault; this campaign
+found that the 64th overflowed the signed column and ended the run), so N outages run as
+consecutive sessions."""
 
 
 def _analyse_outages(rows: np.ndarray, outages: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -249,7 +250,7 @@ async def _link_loss_session(
 
 
 async def link_loss(out: Path, n: int = 1000, seed: int = 0) -> dict[str, Any]:
-    """Item 1 (module docstring): N timed outages, at most 63 per lockstep session."""
+    """Item 1 (module docstring): N timed outages, at most 64 per lockstep session."""
     out.mkdir(parents=True, exist_ok=True)
     outages = link_loss_schedule(n, seed)
     wall0 = time.monotonic()
