@@ -110,3 +110,31 @@ def test_a_scenario_of_more_faults_than_the_record_holds_is_refused_at_load(
     scenario.write_text(yaml.safe_dump({"faults": [fault] * (MAX_FAULTS + 1)}))
     with pytest.raises(ConfigError, match="at most 64"):
         load_scenario(scenario, ("boom", "arm"), 0.05)
+
+
+def test_degradation_levels_are_valid_scenarios(tmp_path: Path) -> None:
+    for level, faults in rel.DEGRADATION_LEVELS.items():
+        path = tmp_path / f"{rel._slug(level)}.yaml"
+        path.write_text(yaml.safe_dump({"faults": faults}))
+        scenario = load_scenario(path, ("boom", "arm"), 0.05)
+        assert scenario is not None and all(f["target"] == "link.both" for f in faults)
+    assert list(rel.DEGRADATION_LEVELS)[: rel.SIZES["degradation"][1]] == ["loss 0 %", "loss 5 %"]
+    assert len({rel._slug(level) for level in rel.DEGRADATION_LEVELS}) == len(
+        rel.DEGRADATION_LEVELS
+    )
+
+
+async def test_degradation_hybrid_at_0_and_5_percent_loss(tmp_path: Path) -> None:
+    result = await rel.degradation(tmp_path, size=rel.SIZES["degradation"][1], seed=0)
+    assert not _failed(result), _failed(result)
+    assert set(result["levels"]) == {"loss 0 %", "loss 5 %"}
+    assert (tmp_path / "degradation-loss-5.yaml").exists()
+    assert result["levels"]["loss 5 %"]["lost"]["state"] > 0
+
+
+async def test_soak_quick_has_one_telemetry_row_per_accepted_state(tmp_path: Path) -> None:
+    result = await rel.soak(tmp_path, ticks=rel.SIZES["soak"][1], seed=0)
+    assert not _failed(result), _failed(result)
+    assert result["sim_s"] >= rel.SIZES["soak"][1] * rel.PERIOD
+    assert result["rss_kb"]["warm_up"] and result["rss_kb"]["end"]
+    assert result["telemetry_rows"] == result["accepted_states"] > 0

@@ -55,6 +55,27 @@ checks ``{"name", "goal", "value", "passed"}``.
    counted: the receiver's drop counters grew by the number sent minus those the kernel
    dropped (``/proc/net/udp``), and for the HIL minus those that decode as valid (a
    foreign-epoch hold is applied, PROTOCOL.md: neutral is always safe).
+5. ``degradation``: the tuned hybrid controller (``daemon/revnm_daemon/configs/tuned/
+   hybrid.yaml``) on the simulation circle, through `revnm_tools.evaluation.run_one`
+   (lockstep), once per network level of `DEGRADATION_LEVELS`, all both directions for the
+   whole run: datagram loss 0, 2, 5, 10, 20 % random (Bernoulli) and 5, 10 % bursty
+   (Gilbert-Elliott, mean burst 4), delay 15 +- 10 ms, duplication 5 %, reordering 3 % (held
+   75 ms), corruption 2 % (3 bit flips); each level's HIL scenario is written to the output
+   folder (``degradation-<level>.yaml``). The size is the number of levels run, in the
+   dict's order (quick: 0 % and 5 % random). Reported per level: the final state, the last
+   command mode of the daemon's telemetry, path / trajectory RMSE (eq 33), datagrams lost.
+   Goals: every run reached ``done`` or ended holding (a terminal fault state with hold as
+   the last command), every process exited 0, and the RMSE degrades gracefully
+   (`GRACEFUL`: path and trajectory RMSE at 2 % within 1.5x, at 5 % within 2x of 0 %).
+6. ``soak``: `size` periods (full: 72,000 = one simulated hour at 20 Hz) of the tuned hybrid
+   controller in lockstep on the simulation circle (enough laps), 2 % random loss both
+   directions. Goals: the daemon's VmRSS (``/proc/<pid>/status``) grows < 1 % from warm-up
+   (10 % of the run, at least 20 s) to the end (samples in between reported; at the quick
+   size reported, not held); the telemetry has one row per accepted state (the daemon's
+   ``stopped`` counters, 0 rows dropped), its seqs are unique and each one the HIL sent, and
+   over the seqs both saw, the HIL's states sent minus lost minus the daemon's link drops
+   equal its rows (+- 2); no error line or traceback in the daemon log; no false trip (no
+   fault / cab_fault / estop, RUNNING left only for done); every process exited 0.
 
 Usage: tools/reliability.py [--quick] [--only ITEM ...] [--seed 0] [--out DIR]
 """
@@ -67,6 +88,7 @@ import contextlib
 import json
 import platform
 import random
+import re
 import secrets
 import signal
 import socket
@@ -865,6 +887,379 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
     }
 
 
+# --- 5. graceful degradation over network levels -----------------------------------------------
+
+DEGRADATION_LEVELS: dict[str, list[dict[str, Any]]] = {
+    # the order is the run order: the first `size` levels run (quick: 0 % and 5 % random)
+    "loss 0 %": [{"target": "link.both", "type": "intermittent", "probability": 0.0}],
+    "loss 5 %": [{"target": "link.both", "type": "intermittent", "probability": 0.05}],
+    "loss 2 %": [{"target": "link.both", "type": "intermittent", "probability": 0.02}],
+    "loss 10 %": [{"target": "link.both", "type": "intermittent", "probability": 0.10}],
+    "loss 20 %": [{"target": "link.both", "type": "intermittent", "probability": 0.20}],
+    # Gilbert-Elliott: mean burst 1 / p_exit = 4 datagrams, stationary loss
+    # p_enter / (p_enter + p_exit)
+    "bursty 5 %": [
+        {"target": "link.both", "type": "burst", "p_enter": round(0.25 * 5 / 95, 6), "p_exit": 0.25}
+    ],
+    "bursty 10 %": [
+        {
+            "target": "link.both",
+            "type": "burst",
+            "p_enter": round(0.25 * 10 / 90, 6),
+            "p_exit": 0.25,
+        }
+    ],
+    "delay 15 +- 10 ms": [
+        {"target": "link.both", "type": "delayed", "delay": 0.015, "jitter": 0.010}
+    ],
+    "duplicate 5 %": [{"target": "link.both", "type": "duplicate", "probability": 0.05}],
+    "reorder 3 % (75 ms)": [
+        {"target": "link.both", "type": "reorder", "probability": 0.03, "hold": 0.075}
+    ],
+    "corrupt 2 % (3 bits)": [
+        {"target": "link.both", "type": "garbage", "probability": 0.02, "bits": 3}
+    ],
+}
+"""Network levels of item 5, both directions for the whole run (HIL fault scenario faults)."""
+DEGRADATION_PATH = "simulation_circle"
+GRACEFUL = {"loss 2 %": 1.5, "loss 5 %": 2.0}
+"""Level -> the most its path and trajectory RMSE may be, as a multiple of loss 0 %'s."""
+SAFE_END = {"done", "fault", "cab_fault"}
+
+
+def _last_telemetry_mode(path: Path) -> str | None:
+    """The `mode` of the telemetry's last row (drive / hold), None when it has none."""
+    import csv  # noqa: PLC0415
+
+    last = None
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            last = row["mode"]
+    return last
+
+
+def _slug(level: str) -> str:
+    """A file name for `level`: ``loss 5 %`` -> ``loss-5``."""
+    return re.sub(r"[^0-9a-z]+", "-", level.lower()).strip("-")
+
+
+async def degradation(
+    out: Path, size: int = len(DEGRADATION_LEVELS), seed: int = 0
+) -> dict[str, Any]:
+    """Item 5 (module docstring): the tuned hybrid controller at each network level."""
+    from revnm_tools import evaluation  # noqa: PLC0415 (loads the machine and the models)
+
+    out.mkdir(parents=True, exist_ok=True)
+    spec = evaluation.load_controller("hybrid")
+    levels = list(DEGRADATION_LEVELS)[:size]
+    wall0 = time.monotonic()
+    per: dict[str, dict[str, Any]] = {}
+    for level in levels:
+        slug = _slug(level)
+        scenario = out / f"degradation-{slug}.yaml"
+        scenario.write_text(
+            yaml.safe_dump(
+                {"description": f"{level}, both directions", "faults": DEGRADATION_LEVELS[level]},
+                sort_keys=False,
+            )
+        )
+        key = f"reliability-{slug}"
+        evaluation.FAULTS[key] = scenario  # run_one takes a network condition by name
+        try:
+            result = await evaluation.run_one(
+                spec,
+                DEGRADATION_PATH,
+                evaluation.PATHS[DEGRADATION_PATH],
+                out / slug,
+                faults=key,
+                seed=seed,
+            )
+        finally:
+            evaluation.FAULTS.pop(key, None)
+        record = result.folder / "run.npy"
+        rows = np.load(record) if record.exists() else np.empty(0)
+        # held safely: the daemon's last tick commanded hold (its telemetry's last row)
+        tel_path = result.folder / "telemetry-0.csv"
+        last_mode = _last_telemetry_mode(tel_path) if tel_path.exists() else None
+        lost = {
+            d: int(rows[f"net_{d}_lost"][-1]) if rows.size else None for d in ("state", "command")
+        }
+        per[level] = {
+            "scenario": scenario.name,
+            "final_state": result.final_state,
+            "last_mode": last_mode,
+            "ok": result.ok,
+            "error": result.error,
+            "path_m": result.metrics.get("path"),
+            "trajectory_m": result.metrics.get("trajectory"),
+            "max_tip_error_m": result.metrics.get("max_tip_error"),
+            "holds": result.metrics.get("holds"),
+            "exit_codes": result.exit_codes,
+            "attempts": result.attempts,
+            "wall_s": round(result.wall_s, 2),
+            "sim_s": float(rows["sim_time"][-1]) if rows.size else None,
+            "lost": lost,
+            "lockstep_timeouts": int(rows["lockstep_timeouts"][-1]) if rows.size else None,
+        }
+    wall = time.monotonic() - wall0
+    safe = {
+        lv: p["final_state"] == "done"
+        or (p["final_state"] in SAFE_END and p["last_mode"] == "hold")
+        for lv, p in per.items()
+    }
+    base = per.get("loss 0 %", {})
+    checks = [
+        check(
+            "every run reached done or ended holding",
+            "100 %",
+            {lv: p["final_state"] for lv, p in per.items()},
+            all(safe.values()),
+        ),
+        check(
+            "no unhandled crash: every process exit 0",
+            "exit 0",
+            {lv: p["exit_codes"] for lv, p in per.items() if any(p["exit_codes"])} or "all 0",
+            all(p["exit_codes"] and not any(p["exit_codes"]) for p in per.values()),
+        ),
+    ]
+    for level, factor in GRACEFUL.items():
+        if level not in per:
+            continue
+        p = per[level]
+        ratios = {
+            m: (p[f"{m}_m"] / base[f"{m}_m"] if p[f"{m}_m"] and base.get(f"{m}_m") else None)
+            for m in ("path", "trajectory")
+        }
+        check_value = {m: None if r is None else round(r, 3) for m, r in ratios.items()}
+        checks.append(
+            check(
+                f"RMSE at {level} within {factor}x of loss 0 %",
+                f"<= {factor}",
+                check_value,
+                all(r is not None and r <= factor for r in ratios.values()),
+            )
+        )
+    table = [
+        f"{lv}: {p['final_state']}, path "
+        + ("--" if p["path_m"] is None else f"{100 * p['path_m']:.2f} cm")
+        + ", trajectory "
+        + ("--" if p["trajectory_m"] is None else f"{100 * p['trajectory_m']:.2f} cm")
+        for lv, p in per.items()
+    ]
+    return {
+        "levels": per,
+        "controller": spec.source,
+        "path": DEGRADATION_PATH,
+        "seed": seed,
+        "wall_s": round(wall, 2),
+        "summary": table,
+        "checks": checks,
+    }
+
+
+# --- 6. one-hour soak ----------------------------------------------------------------------------
+
+SOAK_LOSS = 0.02
+"""Random datagram loss of the soak, both directions."""
+SOAK_RSS_GROWTH = 0.01
+"""Goal: the daemon's VmRSS grows by less than this fraction from warm-up to the end."""
+SOAK_FULL_TICKS = 72_000
+"""One simulated hour at 20 Hz; below this (quick) the memory check is reported, not held."""
+_FALSE_TRIPS = {"fault", "cab_fault", "estop"}
+
+
+def _vm_rss_kb(pid: int) -> int | None:
+    """VmRSS of `pid` (kB) from /proc/<pid>/status; None when it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _telemetry_seq_modes(path: Path) -> tuple[list[int], Counter[str], list[float]]:
+    """The `seq` of every telemetry row, the count of each `mode` and every `tick_us`
+    (only what soak needs)."""
+    import csv  # noqa: PLC0415
+
+    seqs: list[int] = []
+    modes: Counter[str] = Counter()
+    tick_us: list[float] = []
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            seqs.append(int(row["seq"]))
+            modes[row["mode"]] += 1
+            tick_us.append(float(row["tick_us"]))
+    return seqs, modes, tick_us
+
+
+async def soak(out: Path, ticks: int = SOAK_FULL_TICKS, seed: int = 0) -> dict[str, Any]:
+    """Item 6 (module docstring): `ticks` periods of the tuned hybrid controller, 2 % loss."""
+    from revnm_tools import evaluation  # noqa: PLC0415 (loads the machine and the models)
+
+    out.mkdir(parents=True, exist_ok=True)
+    spec = evaluation.load_controller("hybrid")
+    scenario = out / "soak.yaml"
+    scenario.write_text(
+        yaml.safe_dump(
+            {
+                "description": f"soak: {100 * SOAK_LOSS:.0f} % random loss, both directions",
+                "faults": [
+                    {"target": "link.both", "type": "intermittent", "probability": SOAK_LOSS}
+                ],
+            },
+            sort_keys=False,
+        )
+    )
+    t_end = ticks * PERIOD
+    t_warm = max(20.0, 0.1 * t_end)
+    laps = int(t_end / 10.0) + 3  # 10 s per lap; the approach and ramps come first
+    session = ClosedLoopSession(
+        out,
+        hil_args=("--scenario", str(scenario), "--seed", str(seed)),
+        task=_long_task(laps),
+        controller=dict(spec.controller),
+    )
+    evaluation._patch_daemon_config(session.config, spec.daemon)
+    samples: list[tuple[float, int | None]] = []
+    rss_warm = rss_end = None
+    wall0 = time.monotonic()
+    async with session:
+        daemon = session.daemons[0]
+        pid = daemon.proc.pid
+        await session.wait_for_state(daemon, "running")
+        await _wait_sim_time(session, t_warm, timeout=60 + t_warm)
+        rss_warm = _vm_rss_kb(pid)
+        samples.append((t_warm, rss_warm))
+        t_next, step = t_warm, max(60.0, (t_end - t_warm) / 20)
+        while t_next + step < t_end:
+            t_next += step
+            await _wait_sim_time(session, t_next, timeout=60 + step)
+            samples.append((t_next, _vm_rss_kb(pid)))
+        await _wait_sim_time(session, t_end, timeout=60 + t_end)
+        rss_end = _vm_rss_kb(pid)
+        samples.append((t_end, rss_end))
+        sim_wall = time.monotonic() - wall0
+    wall = time.monotonic() - wall0
+    rows = session.rows()
+    stopped = daemon.events("stopped")
+    counters = stopped[-1].get("counters", {}) if stopped else {}
+    accepted = int(counters.get("sent.drive", 0)) + int(counters.get("sent.hold", 0))
+    accepted -= int(counters.get("supervisor_error", 0))  # answered, but no tick record
+    seqs, modes, tick_us = _telemetry_seq_modes(session.telemetry())
+    ticks_ms = np.asarray(tick_us) / 1e3
+    sent_seqs = set(rows["seq"][rows["sent"] == 1].tolist())
+    unknown = [s for s in seqs if s not in sent_seqs]
+    # the HIL's view over the seqs both saw (the daemon starts after the HIL and stops before
+    # it; the record's last chunk may be unwritten): states sent minus those the network lost,
+    # minus those the daemon's link dropped, should be the telemetry's rows
+    link_dropped = dict(stopped[-1].get("link_dropped", {})) if stopped else {}
+    lo, hi = (
+        (min(seqs), min(max(seqs), int(rows["seq"][rows["sent"] == 1].max()))) if seqs else (0, -1)
+    )
+    in_range = (rows["sent"] == 1) & (rows["seq"] >= lo) & (rows["seq"] <= hi)
+    k = np.flatnonzero(in_range)
+    net_lost = (
+        int(rows["net_state_lost"][k[-1]] - rows["net_state_lost"][k[0] - 1]) if k.size else 0
+    )
+    hil_delivered = int(in_range.sum()) - net_lost
+    tel_in_range = sum(lo <= s <= hi for s in seqs)
+    tel_dropped = stopped[-1].get("telemetry_dropped") if stopped else None
+    transitions = daemon.events("supervisor")
+    trips = [e for e in transitions if e.get("state") in _FALSE_TRIPS]
+    left_running = [
+        e
+        for e in transitions
+        if e.get("previous") == "running" and e.get("state") not in {"done", *_FALSE_TRIPS}
+    ]
+    log_text = daemon.stderr_text()
+    problems = [
+        e
+        for e in daemon.logs
+        if e.get("level") in ("error", "critical") or "exception" in e or "exc_info" in e
+    ]
+    tracebacks = log_text.count("Traceback")
+    growth = None if not (rss_warm and rss_end) else (rss_end - rss_warm) / rss_warm
+    full = ticks >= SOAK_FULL_TICKS
+    checks = [
+        check(
+            f"daemon VmRSS growth from warm-up ({t_warm:.0f} s) to the end"
+            + ("" if full else " (reported; quick size not held)"),
+            f"< {100 * SOAK_RSS_GROWTH:.0f} %",
+            None if growth is None else f"{100 * growth:+.2f} % ({rss_warm} -> {rss_end} kB)",
+            growth is not None and (growth < SOAK_RSS_GROWTH or not full),
+        ),
+        check(
+            "telemetry: one row per accepted state (daemon counters)",
+            f"{accepted} rows, 0 dropped",
+            f"{len(seqs)} rows, {tel_dropped} dropped",
+            bool(stopped) and len(seqs) == accepted and tel_dropped == 0,
+        ),
+        check(
+            "telemetry: seqs unique, each a state the HIL sent",
+            "0 duplicates, 0 unknown",
+            f"{len(seqs) - len(set(seqs))} duplicates, {len(unknown)} unknown",
+            len(seqs) == len(set(seqs)) and not unknown,
+        ),
+        check(
+            "telemetry rows vs the HIL's states sent - lost - daemon link drops (same seqs)",
+            f"{hil_delivered} - {sum(link_dropped.values())} (+- 2)",
+            tel_in_range,
+            abs(hil_delivered - sum(link_dropped.values()) - tel_in_range) <= 2,
+        ),
+        check(
+            "no unhandled exception / error in the daemon log",
+            "0",
+            f"{len(problems)} error lines, {tracebacks} tracebacks",
+            not problems and not tracebacks,
+        ),
+        check(
+            "no false trip (no fault / cab_fault / estop, running left only for done)",
+            "0",
+            [(e.get("previous"), e.get("state"), e.get("input")) for e in trips + left_running][
+                :10
+            ],
+            not trips and not left_running,
+        ),
+        check(
+            "processes ended cleanly",
+            "exit 0",
+            session.exit_codes,
+            all(c == 0 for c in session.exit_codes),
+        ),
+    ]
+    return {
+        "ticks": ticks,
+        "sim_s": float(rows["sim_time"][-1]),
+        "loss": SOAK_LOSS,
+        "seed": seed,
+        "laps": laps,
+        "wall_s": round(wall, 2),
+        "periods_per_wall_s": round(rows.size / sim_wall, 1),
+        "rss_kb": {"warm_up": rss_warm, "end": rss_end, "growth": growth, "samples": samples},
+        "telemetry_rows": len(seqs),
+        "telemetry_modes": dict(modes),
+        # a tick beyond the daemon's budget (20 ms) is a tick_overrun fault (a trip)
+        "tick_ms": {
+            "median": float(np.median(ticks_ms)) if seqs else None,
+            "p99.9": float(np.percentile(ticks_ms, 99.9)) if seqs else None,
+            "max": float(ticks_ms.max()) if seqs else None,
+            "over_10_ms": int((ticks_ms > 10.0).sum()),
+        },
+        "accepted_states": accepted,
+        "hil_delivered_states": hil_delivered,
+        "lost": {d: int(rows[f"net_{d}_lost"][-1]) for d in ("state", "command")},
+        "lockstep_timeouts": int(rows["lockstep_timeouts"][-1]),
+        "daemon_counters": counters,
+        "link_dropped": link_dropped,
+        "telemetry_rows_in_hil_range": tel_in_range,
+        "supervisor_transitions": [(e.get("previous"), e.get("state")) for e in transitions],
+        "checks": checks,
+    }
+
+
 # --- campaign and report -----------------------------------------------------------------------
 
 SIZES = {  # (full, quick)
@@ -872,12 +1267,16 @@ SIZES = {  # (full, quick)
     "kill": (5, 1),
     "auth": (500, 40),
     "fuzz": (10**6, 10**4),
+    "degradation": (len(DEGRADATION_LEVELS), 2),
+    "soak": (SOAK_FULL_TICKS, 2_000),
 }
 ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
     "link_loss": link_loss,
     "kill": kill_restart,
     "auth": authentication,
     "fuzz": fuzzing,
+    "degradation": degradation,
+    "soak": soak,
 }
 
 
