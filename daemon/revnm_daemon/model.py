@@ -291,7 +291,10 @@ class ModelSlot:
         self.model = model
         self.last_error: ModelError | None = None
         self._lock = threading.Lock()
-        self._stamp: tuple[int, int, int] | None = None
+        # the file of the model handed in is the one in use: without its stamp the first
+        # refresh reloaded it and the controller restarted its history mid-motion (the
+        # reliability campaign's 28-32 cm transients, 2 s after every start)
+        self._stamp: tuple[int, int, int] | None = None if model is None else _stamp(model.path)
 
     def load(self, path: str | Path) -> bool:
         """Load ``path``; True if it is now in use, False (previous model kept) otherwise."""

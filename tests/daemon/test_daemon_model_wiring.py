@@ -100,6 +100,8 @@ async def test_a_deploy_is_swapped_in_off_the_tick_and_a_bad_one_keeps_the_model
     try:
         controller = settings.control.controller
         first = controller.model
+        await asyncio.sleep(0.3)  # several refresh checks of the unchanged file: no swap
+        assert controller.model is first and not service.counters["model_deployed"]
 
         def deploy(data: bytes) -> None:  # as tools/export_onnx.py does: temp + rename
             tmp = deployed.with_suffix(".tmp")

@@ -206,3 +206,12 @@ def test_benchmark_reports_median_and_p99(model: RevnmModel) -> None:
     for r in result.values():
         assert 0 < r["median_us"] <= r["p99_us"] <= r["max_us"]
     json.dumps(result)
+
+
+def test_a_slot_built_around_a_loaded_model_does_not_reload_its_unchanged_file(
+    model: RevnmModel, model_file: Path, machine: MachineDescription
+) -> None:
+    # the daemon builds its slot from the model it loaded before READY; the first refresh
+    # used to reload that same file and make the controller restart its history mid-motion
+    slot = ModelSlot(machine, model)
+    assert not slot.refresh(model_file) and slot.model is model
