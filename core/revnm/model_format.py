@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import Final
 
+import numpy as np
+
 MODEL_FORMAT_VERSION: Final = 1
 """Bumped whenever the graph layout or a metadata key changes meaning."""
 META_PREFIX: Final = "revnm."
@@ -25,3 +27,15 @@ REQUIRED_METADATA: Final = (
     "created",
     "versions",
 )
+
+
+def min_max_scale(lo: object, hi: object) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, span) of a ``revnm.normalisation`` entry, 1-D float64: physical = lo + span * n.
+
+    span = hi - lo, 1 for a constant column (it maps to 0); negative for a reversed range
+    (a command whose valve lowers its joint's angle, see ``revnm_tools.dataset``). The one
+    rule of the training set's normaliser, the exporter and the hybrid controller.
+    """
+    lo = np.asarray(lo, np.float64).reshape(-1)
+    span = np.asarray(hi, np.float64).reshape(-1) - lo
+    return lo, np.where(span != 0, span, 1.0)

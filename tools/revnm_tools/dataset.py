@@ -115,6 +115,7 @@ import numpy as np
 from scipy import signal
 
 from revnm.control.features import ChannelSeries, FeatureLayout, causal_derivatives
+from revnm.model_format import min_max_scale
 from revnm_tools.excitation import ExcitationRuns
 
 JOINTS = ("boom", "arm")
@@ -510,18 +511,17 @@ class Normaliser:
         lo, hi = self.ranges[name]
         self.ranges[name] = (hi, lo)
 
-    def _scale(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        lo, hi = self.ranges[name]
-        span = hi - lo
-        return lo, np.where(span != 0, span, 1.0)
+    def scale(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, span) of ``name`` (:func:`revnm.model_format.min_max_scale`)."""
+        return min_max_scale(*self.ranges[name])
 
     def transform(self, name: str, a: np.ndarray) -> np.ndarray:
-        lo, span = self._scale(name)
+        lo, span = self.scale(name)
         a = np.asarray(a, dtype=np.float64)
         return ((a.reshape(len(a), -1) - lo) / span).reshape(a.shape)
 
     def inverse(self, name: str, a: np.ndarray) -> np.ndarray:
-        lo, span = self._scale(name)
+        lo, span = self.scale(name)
         a = np.asarray(a, dtype=np.float64)
         return (a.reshape(len(a), -1) * span + lo).reshape(a.shape)
 

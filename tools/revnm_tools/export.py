@@ -169,14 +169,6 @@ def load_checkpoint(path: str | Path) -> ExportSource:
 # --------------------------------------------------------------------------- graph
 
 
-def _scale(normaliser: Normaliser, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, span) as the normaliser uses them (span 1 for a constant column)."""
-    lo, hi = normaliser.ranges[name]
-    lo = np.asarray(lo, np.float64).reshape(-1)
-    span = np.asarray(hi, np.float64).reshape(-1) - lo
-    return lo, np.where(span != 0, span, 1.0)
-
-
 def _layers(model: JointRevNM) -> list[tuple[np.ndarray, np.ndarray]]:
     """The fused (W, b) of the three layers, float64, W as (out, in) (Gemm transB=1):
     layer 1 concatenated, layers 2 and 3 block-diagonal; outputs T1, T2, T3, MLP of S."""
@@ -235,10 +227,10 @@ def _joint_nodes(
         nodes.append(helper.make_node(op, inputs, outs, name=outs[0], **attrs))
         return outs[0]
 
-    h_lo, h_span = _scale(normaliser, f"{j}.h")
-    dx_lo, dx_span = _scale(normaliser, f"{j}.dx")
-    x_lo, x_span = _scale(normaliser, f"{j}.x")
-    u_lo, u_span = _scale(normaliser, f"{j}.u")
+    h_lo, h_span = normaliser.scale(f"{j}.h")
+    dx_lo, dx_span = normaliser.scale(f"{j}.dx")
+    x_lo, x_span = normaliser.scale(f"{j}.x")
+    u_lo, u_span = normaliser.scale(f"{j}.u")
     in_lo = np.concatenate([x_lo[1:3], u_lo])  # (x2, x3, u)
     in_span = np.concatenate([x_span[1:3], u_span])
 
@@ -375,15 +367,15 @@ def parity(
     scales: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
     for joint in source.joints:
         model = source.models[joint].eval()
-        dx_lo, dx_span = _scale(norm, f"{joint}.dx")
-        x_lo, x_span = _scale(norm, f"{joint}.x")
-        u_lo, u_span = _scale(norm, f"{joint}.u")
+        dx_lo, dx_span = norm.scale(f"{joint}.dx")
+        x_lo, x_span = norm.scale(f"{joint}.x")
+        u_lo, u_span = norm.scale(f"{joint}.u")
         in_lo, in_span = np.r_[x_lo[1:3], u_lo], np.r_[x_span[1:3], u_span]
         scales[joint] = (dx_lo, dx_span, in_lo, in_span)
         hn = rng.uniform(-0.1, 1.1, (samples, model.features)).astype(np.float32)
         dxn = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
         xun = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
-        h_lo, h_span = _scale(norm, f"{joint}.h")
+        h_lo, h_span = norm.scale(f"{joint}.h")
         feeds[f"{joint}.h"] = (hn * h_span + h_lo).astype(np.float32)
         feeds[f"{joint}.dx"] = (dxn * dx_span + dx_lo).astype(np.float32)
         feeds[f"{joint}.xu"] = (xun * in_span + in_lo).astype(np.float32)

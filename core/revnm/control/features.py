@@ -308,6 +308,11 @@ class FeatureHistory:
         """The newest channel row (x2, x3 as estimated), read-only view."""
         return self._rows[-1]
 
+    def newest_states(self) -> FloatArray:
+        """(J, 3) view of the newest x1, x2, x3 per joint (rad, rad/s, rad/s^2)."""
+        n = len(self.joints)
+        return self._rows[-1, : self._per * n].reshape(n, self._per)[:, :3]
+
     def gather(self, index: int) -> FloatArray:
         """h (F,) of layout ``index`` at the newest sample (NaN where a channel is missing)."""
         return self.layouts[index].gather(self._rows, len(self._rows) - 1)

@@ -87,8 +87,9 @@ from revnm.control.controllers import (
     PDGains,
 )
 from revnm.control.estimation import DerivativeEstimator, Measurement
-from revnm.control.features import JOINT_CHANNELS, FeatureError, FeatureHistory, FeatureLayout
+from revnm.control.features import FeatureError, FeatureHistory, FeatureLayout
 from revnm.control.trajectory import Reference
+from revnm.model_format import min_max_scale
 
 __all__ = [
     "BacksteppingGains",
@@ -124,12 +125,9 @@ class ModelMismatchError(ValueError):
 def _lo_span(norm: Mapping[str, Any], name: str) -> tuple[FloatArray, FloatArray]:
     """(lo, span) of a normalised quantity as the training set's normaliser uses them."""
     try:
-        lo = np.asarray(norm[name]["min"], dtype=float).reshape(-1)
-        hi = np.asarray(norm[name]["max"], dtype=float).reshape(-1)
+        return min_max_scale(norm[name]["min"], norm[name]["max"])
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelMismatchError(f"normalisation of {name!r} missing or malformed: {exc}") from None
-    span = hi - lo
-    return lo, np.where(span != 0, span, 1.0)
 
 
 @dataclass(frozen=True)
@@ -416,9 +414,8 @@ class HybridController(DeadZoneCompensatedPD):
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
             return None, "model output not finite"
         n = len(self.joints)
-        per = len(JOINT_CHANNELS)  # the history row: x1, x2, x3, ... per joint
-        row = history.newest
-        x2, x3 = row[1 : per * n : per].copy(), row[2 : per * n : per].copy()
+        states = history.newest_states()
+        x2, x3 = states[:, 1].copy(), states[:, 2].copy()
         d1, d2 = np.empty(n), np.empty(n)
         for i in range(n):
             d1[i], d2[i] = self.scales[i].changes(t[i], float(x2[i]), float(x3[i]))
