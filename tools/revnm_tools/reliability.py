@@ -132,6 +132,14 @@ def check(name: str, goal: str, value: Any, passed: bool) -> Check:
     return {"name": name, "goal": goal, "value": value, "passed": bool(passed)}
 
 
+def clean_exit(exit_codes: list[int], *, as_count: bool = False) -> Check:
+    """The check every item ends with: each process it ran exited 0 (reported as the codes,
+    or as ``ok/total`` for many sessions)."""
+    ok = sum(c == 0 for c in exit_codes)
+    value: Any = f"{ok}/{len(exit_codes)}" if as_count else exit_codes
+    return check("processes ended cleanly", "exit 0", value, ok == len(exit_codes))
+
+
 def _neutral(rows: np.ndarray) -> np.ndarray:
     return (rows["u_boom"] == 0.0) & (rows["u_arm"] == 0.0)
 
@@ -355,12 +363,7 @@ async def link_loss(out: Path, n: int = 1000, seed: int = 0) -> dict[str, Any]:
             f"{rearmed}/{n}",
             rearmed == n,
         ),
-        check(
-            "processes ended cleanly",
-            "exit 0",
-            f"{sum(c == 0 for c in exit_codes)}/{len(exit_codes)}",
-            all(c == 0 for c in exit_codes),
-        ),
+        clean_exit(exit_codes, as_count=True),
     ]
     return {
         "n": n,
@@ -714,12 +717,7 @@ async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, An
             still_running and sup_state in ("running", "done"),
         ),
         check("key bytes in no log / telemetry / record", "0 files", leaks, not leaks),
-        check(
-            "processes ended cleanly",
-            "exit 0",
-            session.exit_codes,
-            all(c == 0 for c in session.exit_codes),
-        ),
+        clean_exit(session.exit_codes),
     ]
     return {
         "per_kind_sent": dict(sent),
@@ -867,12 +865,7 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
             h_counted,
             h_counted >= n - kernel[1] - h_valid,
         ),
-        check(
-            "processes ended cleanly",
-            "exit 0",
-            session.exit_codes,
-            all(c == 0 for c in session.exit_codes),
-        ),
+        clean_exit(session.exit_codes),
     ]
     return {
         "n_per_receiver": n,
@@ -1223,12 +1216,7 @@ async def soak(out: Path, ticks: int = SOAK_FULL_TICKS, seed: int = 0) -> dict[s
             ],
             not trips and not left_running,
         ),
-        check(
-            "processes ended cleanly",
-            "exit 0",
-            session.exit_codes,
-            all(c == 0 for c in session.exit_codes),
-        ),
+        clean_exit(session.exit_codes),
     ]
     return {
         "ticks": ticks,
