@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from revnm.config import ConfigError, Section
-from revnm.control import ControlLoop
+from revnm.control import ControlLoop, OverrunPolicy
 from revnm.control.controllers import CONTROLLER_KINDS, HYBRID_LIMIT_KEYS
 from revnm.logs import LOG_LEVELS
 from revnm.machine import DEFAULT_MACHINE, MachineDescription
@@ -153,7 +153,14 @@ OPTION_SET: Final = OptionSet(ENV_PREFIX, (
            "before the first drive command (PROTOCOL.md: 20)", "N"),
     Option("tick_budget", partial(number, gt=0.0), 0.02,
            "s of compute from state in to command out beyond which a tick is an overrun "
-           "(a supervisor fault); at most the sampling period", "S"),
+           "(counted and logged; a tick longer than the sampling period is a supervisor "
+           "fault at once); at most the sampling period", "S"),
+    Option("overrun_limit", partial(integer, ge=1, le=10_000), 3,
+           "overruns within overrun_window ticks that are a supervisor fault (1: every "
+           "overrun is; revnm.control.overrun)", "N"),
+    Option("overrun_window", partial(integer, ge=1, le=10_000), 20,
+           "ticks over which overruns are counted against overrun_limit (20: one second "
+           "at 20 Hz)", "N"),
     Option("telemetry", _telemetry, None,
            "telemetry CSV, one row per tick (appended to if it exists); 'DIR/' or 'auto' "
            "(the working directory) writes a new DIR/telemetry-<UTC time>-<epoch>.csv per "
@@ -200,6 +207,8 @@ class DaemonConfig:
     watchdog: float  #: s
     arming_count: int  #: states
     tick_budget: float  #: s
+    overrun_limit: int  #: overruns
+    overrun_window: int  #: ticks
     telemetry: str | None
     epoch: int | str  #: an int, or "random"
     log_level: str
@@ -284,6 +293,12 @@ def resolve(config: DaemonConfig, *, now: datetime.datetime | None = None) -> Da
             f"{config.tick_budget} s is more than the sampling period, {period} s, "
             f"of {machine.name}: an overrun would go unnoticed"
         )
+    if config.overrun_limit > config.overrun_window:
+        raise config.origin("overrun_limit").error(
+            f"{config.overrun_limit} overruns can never happen within overrun_window = "
+            f"{config.overrun_window} ticks"
+        )
+    overrun = OverrunPolicy(config.tick_budget, period, config.overrun_limit, config.overrun_window)
     key = read_key(config.key_file, config.origin("key_file"))
     model_path = model_file(config.model, machine)
     slot = None
@@ -306,7 +321,7 @@ def resolve(config: DaemonConfig, *, now: datetime.datetime | None = None) -> Da
         key=key,
         watchdog=config.watchdog,
         arming_count=config.arming_count,
-        tick_budget=config.tick_budget,
+        overrun=overrun,
         telemetry=telemetry,
         epoch=epoch,
         status_interval=config.status_interval,

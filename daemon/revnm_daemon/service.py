@@ -16,17 +16,26 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import math
 import secrets
 import signal
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import structlog
 
-from revnm.control import ControlLoop, Ready, Reset, SupervisorError, TickOverrun
+from revnm.control import (
+    ControlLoop,
+    OverrunMonitor,
+    OverrunPolicy,
+    OverrunVerdict,
+    Ready,
+    Reset,
+    SupervisorError,
+)
 from revnm.control.supervisor import State, Transition
 from revnm.machine import MachineDescription
 from revnm.protocol import ControllerLink, LocalProtocolError, Mode
@@ -51,7 +60,7 @@ class DaemonSettings:
     key: bytes | None = None
     watchdog: float = 0.25  #: s without a valid state before the link is lost
     arming_count: int = 20  #: consecutive good states before drive
-    tick_budget: float = 0.02  #: s of compute per tick beyond which the tick is an overrun
+    overrun: OverrunPolicy = field(default_factory=OverrunPolicy)  #: when a late tick faults
     telemetry: Path | None = None
     epoch: int | None = None  #: this run's epoch; random when None
     status_interval: float = 1.0  #: s between STATUS= updates and stats log lines
@@ -76,6 +85,7 @@ class DaemonService(asyncio.DatagramProtocol):
             key=settings.key,
         )
         self.control = settings.control
+        self.overruns = OverrunMonitor(settings.overrun)
         self.notifier = notifier or Notifier()
         self.transport: asyncio.DatagramTransport | None = None
         self.telemetry: TelemetryWriter | None = None
@@ -90,6 +100,8 @@ class DaemonService(asyncio.DatagramProtocol):
         self._last_pet = 0.0
         self._pet_every = (self.notifier.watchdog_interval or 0.0) / 4
         self._reported_error: object | None = None
+        self._overrun_logged_at = -math.inf
+        self._overruns_unlogged = 0
 
     # --- start and stop ---------------------------------------------------------------------
 
@@ -257,12 +269,29 @@ class DaemonService(asyncio.DatagramProtocol):
             output = tick.output
             if output is not None and (output.notes or "model_fault" in output.observations):
                 self._model_events(output)
-            if elapsed > self.settings.tick_budget:
-                self.counters["tick_overrun"] += 1
-                self._feed(TickOverrun(elapsed, self.settings.tick_budget))
+            verdict = self.overruns.observe(elapsed)
+            if verdict.overrun:
+                self._overrun(elapsed, verdict, now)
             self._pet_watchdog(now)
             if self.telemetry is not None:
                 self._write_telemetry(tick, accepted, now)
+
+    def _overrun(self, elapsed: float, verdict: OverrunVerdict, now: float) -> None:
+        """Count an overrun, feed the fault the policy finds, log at most one line a second
+        (every tick overran in a starved process: a line each would flood the journal)."""
+        self.counters["tick_overrun"] += 1
+        self._overruns_unlogged += 1
+        if verdict.fault is not None:
+            self.counters["tick_overrun_fault"] += 1
+            self._feed(verdict.fault)
+        if now - self._overrun_logged_at >= 1.0:
+            log.warning(
+                "tick overrun",
+                ms=round(elapsed * 1e3, 2),
+                fault=verdict.fault is not None,
+                overruns_since_last_line=self._overruns_unlogged,
+            )
+            self._overrun_logged_at, self._overruns_unlogged = now, 0
 
     def _model_events(self, output: Any) -> None:
         """Count faulted model ticks, log the controller's notes (once per occurrence)."""
@@ -323,6 +352,7 @@ class DaemonService(asyncio.DatagramProtocol):
 
     def reset(self, reason: str = "operator") -> None:
         """Clear a latched fault or restart a finished task (SIGHUP)."""
+        self.overruns.reset()
         self._feed(Reset(reason))
 
     # --- reporting ----------------------------------------------------------------------------

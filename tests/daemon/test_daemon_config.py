@@ -121,6 +121,11 @@ def test_environment_and_command_line_errors_name_their_layer(tmp_path: Path) ->
     [
         ("watchdog: 0.05\n", {}, r"daemon\.yaml: watchdog: .*must exceed the sampling period"),
         ("", {"tick_budget": "0.06"}, r"--tick-budget: .*more than the sampling period"),
+        (
+            "overrun_limit: 30\n",
+            {},
+            r"daemon\.yaml: overrun_limit: 30 overruns can never happen within overrun_window",
+        ),
         ("", {"machine": "digger"}, r"--machine: no machine 'digger'"),
         ("key_file: none.key\n", {}, r"daemon\.yaml: key_file: cannot read .*none\.key"),
     ],

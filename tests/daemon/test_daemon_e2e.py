@@ -162,3 +162,36 @@ async def test_kill_9_ends_in_neutral_and_the_restart_rearms_after_20_states(
     first_drive = int(np.argmax(tel["mode"] == "drive"))
     assert first_drive >= 19  # the new run drove only after 20 good states
     assert np.all(tel["mode"][:first_drive] == "hold")
+
+
+@pytest.mark.parametrize(("limit", "window"), [(10_000, 10_000), (3, 20)])
+async def test_tick_overruns_are_a_fault_only_when_repeated(
+    tmp_path: Path, limit: int, window: int
+) -> None:
+    """A budget of 1 us makes every tick an overrun: counted and logged (at most a line a
+    second); a fault only once `limit` of them fall within `window` ticks
+    (revnm.control.overrun). A fault while arming restarts the arming count, so a daemon whose
+    every tick overruns never drives."""
+    session = Session(tmp_path, task={"kind": "circle", "preset": "simulation", "laps": 2})
+    config = yaml.safe_load(session.config.read_text())
+    config.update(tick_budget=1e-6, overrun_limit=limit, overrun_window=window)
+    session.config.write_text(yaml.safe_dump(config, sort_keys=False))
+    async with session:
+        daemon = session.daemons[0]
+        await session.wait_for_state(daemon, "armed_holding")
+        await asyncio.sleep(3.0)
+    counters = daemon.events("stopped")[-1]["counters"]
+    states = [e["state"] for e in daemon.events("supervisor")]
+    lines = daemon.events("tick overrun")
+    assert counters["tick_overrun"] >= 40 and 1 <= len(lines) <= 5
+    assert sum(line["overruns_since_last_line"] for line in lines) <= counters["tick_overrun"]
+    rows = session.rows()
+    driven = (rows["u_boom"] != 0.0) | (rows["u_arm"] != 0.0)
+    if limit > window // 2:
+        assert "fault" not in states and "running" in states and driven.any()
+        assert "tick_overrun_fault" not in counters
+    else:
+        assert states[-1] == "armed_holding" and not driven.any(), states
+        assert counters["tick_overrun_fault"] >= counters["tick_overrun"] - 2
+        # the first line is the first overrun (1 of 3), every later one a fault
+        assert not lines[0]["fault"] and all(line["fault"] for line in lines[1:])

@@ -182,19 +182,26 @@ def _long_task(laps: int) -> dict[str, Any]:
     return {"kind": "circle", "preset": "simulation", "laps": laps}
 
 
-def _udp_drops(port: int) -> int:
-    """Datagrams the kernel dropped at the UDP socket bound to `port` (/proc/net/udp)."""
-    total = 0
+def _udp_sockets(port: int) -> list[list[str]]:
+    """The /proc/net/udp{,6} rows of the sockets bound to `port` (fields split)."""
+    rows = []
     for table in ("/proc/net/udp", "/proc/net/udp6"):
         try:
             lines = Path(table).read_text().splitlines()[1:]
         except OSError:
             continue
-        for line in lines:
-            fields = line.split()
-            if int(fields[1].split(":")[1], 16) == port:
-                total += int(fields[-1])
-    return total
+        rows += [f for f in map(str.split, lines) if int(f[1].split(":")[1], 16) == port]
+    return rows
+
+
+def _udp_drops(port: int) -> int:
+    """Datagrams the kernel dropped at the UDP socket bound to `port`."""
+    return sum(int(fields[-1]) for fields in _udp_sockets(port))
+
+
+def _udp_backlog(port: int) -> int:
+    """Bytes queued for the UDP socket bound to `port` and not read yet (rx_queue)."""
+    return sum(int(fields[4].split(":")[1], 16) for fields in _udp_sockets(port))
 
 
 # --- 1. link loss at random instants -----------------------------------------------------------
@@ -515,6 +522,14 @@ async def kill_restart(out: Path, repeats: int = 5, seed: int = 0) -> dict[str, 
 # --- 3. authentication -------------------------------------------------------------------------
 
 
+def _why(transition: dict[str, Any]) -> str:
+    """One supervisor transition of a daemon log, as `state (input: reason; detail)`."""
+    detail = f"; {transition['detail']}" if transition.get("detail") else ""
+    return (
+        f"{transition.get('state')} ({transition.get('input')}: {transition.get('reason')}{detail})"
+    )
+
+
 def _state(epoch: int, seq: int, t: float) -> StateMessage:
     return StateMessage(
         epoch=epoch,
@@ -792,6 +807,20 @@ def _decodes(data: bytes) -> bool:
     return True
 
 
+FUZZ_BACKLOG = 32_768
+"""bytes: the fuzzer waits while the receiver has more than this queued (a few ms of work).
+A parser test, not a flood: an unpaced sender on a loaded machine had queued the cab's real
+states behind enough fuzz that the daemon's link watchdog fired; the daemon then (rightly,
+unauthenticated) followed a fuzz stream and latched a sensor fault on its mutated values."""
+
+
+async def _drained(port: int) -> None:
+    """Yield at least 1 ms, then until the socket at `port` holds <= FUZZ_BACKLOG bytes."""
+    await asyncio.sleep(0.001)
+    while _udp_backlog(port) > FUZZ_BACKLOG:
+        await asyncio.sleep(0.001)
+
+
 async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
     """Item 4 (module docstring): `n` fuzz datagrams to each of the daemon and the HIL."""
     out.mkdir(parents=True, exist_ok=True)
@@ -822,7 +851,7 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
                     sender.sent[target] += 1
                     decodable[target] += _decodes(data)
                     if j % 25 == 24:
-                        await asyncio.sleep(0.001)  # paced: let the receiver drain its buffer
+                        await _drained(port)
             fuzz_wall[target] = round(time.monotonic() - t0, 2)
         await asyncio.sleep(1.0)
         mid = await session.hil.control({"cmd": "status"})
@@ -830,7 +859,9 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
         after = await session.hil.control({"cmd": "status"})
         kernel1 = (_udp_drops(dport), _udp_drops(hport))
         alive = daemon.proc.returncode is None and session.hil.proc.returncode is None
-        sup_state = [e.get("state") for e in daemon.events("supervisor")][-1]
+        transitions = daemon.events("supervisor")
+        sup_state = transitions[-1].get("state")
+        link_lost = len(daemon.events("link lost: holding"))
     sender.close()
     wall = time.monotonic() - wall0
     d_drop = _daemon_stopped_counters(session)
@@ -850,7 +881,7 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
         check(
             "valid traffic still answered: the daemon runs or finished the task",
             "running / done",
-            sup_state,
+            sup_state if sup_state in ("running", "done") else _why(transitions[-1]),
             sup_state in ("running", "done"),
         ),
         check(
@@ -876,6 +907,8 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
         "hil_dropped_delta": dict(h_drop),
         "kernel_drops": kernel,
         "decodable": {"daemon": d_valid, "hil": h_valid},
+        "supervisor": [_why(e) for e in transitions],
+        "daemon_link_lost": link_lost,
         "checks": checks,
     }
 

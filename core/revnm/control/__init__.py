@@ -33,6 +33,7 @@ from revnm.control.controllers import (
 from revnm.control.estimation import DerivativeEstimator, Measurement, MeasurementFilter
 from revnm.control.limits import CommandLimiter, LimitedCommand, soft_limit_scale
 from revnm.control.loop import ControlLoop, LoopSettings, TickResult
+from revnm.control.overrun import OverrunMonitor, OverrunPolicy, OverrunVerdict
 from revnm.control.start_logic import StartConfig, StartLogic, StartPhase, StartStatus
 from revnm.control.supervisor import (
     TABLE,
@@ -102,6 +103,9 @@ __all__ = [
     "Measurement",
     "MeasurementFilter",
     "ModelFault",
+    "OverrunMonitor",
+    "OverrunPolicy",
+    "OverrunVerdict",
     "PDController",
     "PDGains",
     "PauseReason",

@@ -151,10 +151,14 @@ class SensorFault:
 
 @dataclass(frozen=True, slots=True)
 class TickOverrun:
-    """A tick took longer than its budget (the shell's policy decides when to say so), s."""
+    """A tick took ``duration`` s, more than ``budget`` s; ``recent`` overruns within the last
+    ``window`` ticks (the shell's policy, :mod:`revnm.control.overrun`, decides when to say
+    so)."""
 
     duration: float
     budget: float
+    recent: int = 1
+    window: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -483,8 +487,11 @@ class Supervisor:
                 return _DISARM_INPUT[cause], "", streak
             case SensorFault(issues=issues):
                 return Input.SENSOR_FAULT, "; ".join(issues), 0
-            case TickOverrun(duration=duration, budget=budget):
-                return Input.TICK_OVERRUN, f"{duration * 1e3:.2f} ms > {budget * 1e3:.2f} ms", 0
+            case TickOverrun(duration=duration, budget=budget, recent=recent, window=window):
+                detail = f"{duration * 1e3:.2f} ms > {budget * 1e3:.2f} ms"
+                if recent > 1:
+                    detail += f" ({recent} overruns in {window} ticks)"
+                return Input.TICK_OVERRUN, detail, 0
             case ModelFault(detail=detail):
                 return Input.MODEL_FAULT, detail, streak
             case StartTimeout(waited=waited):

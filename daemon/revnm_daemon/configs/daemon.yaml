@@ -13,7 +13,9 @@ cab: 127.0.0.1:47801          # the cab computer (or revnm-hil), where commands 
 key_file: null                # HMAC key file (its bytes are the key, >= 16); null: no auth
 watchdog: 0.25                # s without a valid state before holding (PROTOCOL.md)
 arming_count: 20              # consecutive good states before drive (PROTOCOL.md: 20)
-tick_budget: 0.02             # s of compute per tick; beyond it the tick is an overrun fault
+tick_budget: 0.02             # s of compute per tick; beyond it the tick is an overrun
+overrun_limit: 3              # overruns within overrun_window ticks that are a fault; a
+overrun_window: 20            # tick longer than the sampling period is a fault at once
 model: default                # RevNM ONNX model (tools/export_onnx.py) for the hybrid controller:
                               # default (shipped for the machine), a path, or none
 model_refresh: 2.0            # s between checks of the model file for a new deploy; 0: never
