@@ -196,6 +196,19 @@ def test_commanded_but_never_moved_is_a_fault() -> None:
     assert fault.mode is Mode.HOLD and bench.loop.clock.paused
 
 
+def test_a_frozen_angle_while_driving_is_a_motion_fault() -> None:
+    bench = Bench()
+    bench.run(40)
+    assert bench.loop.supervisor.state is State.RUNNING
+    frozen = bench.q.copy()  # the sensor sticks; the machine goes on moving
+    results = [bench.tick(q_offset=frozen - bench.q) for _ in range(60)]
+    fault = next(r for r in results if r.state is State.FAULT)
+    (tr,) = [tr for tr in fault.transitions if tr.changed]
+    assert tr.reason == "not moving as commanded: sensor or hydraulic fault"
+    assert "not moving for" in tr.detail or "tracking error" in tr.detail
+    assert fault.mode is Mode.HOLD and bench.loop.clock.paused
+
+
 class Broken:
     """A controller whose model output is rejected (and one that returns NaN)."""
 

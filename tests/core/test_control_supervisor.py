@@ -18,6 +18,7 @@ from revnm.control.supervisor import (
     TABLE,
     Input,
     ModelFault,
+    MotionFault,
     Ready,
     Reset,
     SensorFault,
@@ -70,6 +71,7 @@ EXAMPLES = {
     Input.TICK_OVERRUN: TickOverrun(0.08, 0.05),
     Input.MODEL_FAULT: ModelFault("non-finite output"),
     Input.START_TIMEOUT: StartTimeout(3.0),
+    Input.MOTION_FAULT: MotionFault("arm tracking error +0.200 rad beyond 0.15 rad for 0.25 s"),
     Input.TASK_FINISHED: TaskFinished(),
     Input.RESET: Reset(),
 }

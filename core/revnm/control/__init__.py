@@ -11,6 +11,8 @@ states' sample time ``t`` (s), passed in. Modules, one job each:
     limits       CommandLimiter: soft joint limits, saturation, slew rate, resume rule
     start_logic  StartLogic: swashplate start ("commanded but not moving"), StartTimeout
     checks       SensorChecker: plausibility of each measurement (the SensorFault input)
+    motion_monitor  MotionMonitor: the machine follows its command (the MotionFault input)
+    overrun      OverrunMonitor: when a late tick is a fault (the TickOverrun input)
     supervisor   Supervisor: the transition table (h11 style), command mode per tick
     loop         ControlLoop: all of the above per accepted state, for the daemon's shell
 """
@@ -33,12 +35,14 @@ from revnm.control.controllers import (
 from revnm.control.estimation import DerivativeEstimator, Measurement, MeasurementFilter
 from revnm.control.limits import CommandLimiter, LimitedCommand, soft_limit_scale
 from revnm.control.loop import ControlLoop, LoopSettings, TickResult
+from revnm.control.motion_monitor import MotionLimits, MotionMonitor
 from revnm.control.overrun import OverrunMonitor, OverrunPolicy, OverrunVerdict
 from revnm.control.start_logic import StartConfig, StartLogic, StartPhase, StartStatus
 from revnm.control.supervisor import (
     TABLE,
     Input,
     ModelFault,
+    MotionFault,
     Ready,
     Reset,
     SensorFault,
@@ -103,6 +107,9 @@ __all__ = [
     "Measurement",
     "MeasurementFilter",
     "ModelFault",
+    "MotionFault",
+    "MotionLimits",
+    "MotionMonitor",
     "OverrunMonitor",
     "OverrunPolicy",
     "OverrunVerdict",

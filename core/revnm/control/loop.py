@@ -26,9 +26,11 @@ Per accepted state, in order:
    resumes where it stopped, or, when the machine is farther than ``resume_tolerance`` from
    the reference there, a new approach leads back to it (:func:`resume_plan`);
 4. while RUNNING: the start logic caps the clock (:mod:`revnm.control.start_logic`), the
-   clock advances on the state's ``t`` (:mod:`revnm.control.clock`), the reference is
-   sampled and time-scaled by the clock rate, the controller computes the command, the
-   limiter shapes it; past the plan's end the supervisor is told TaskFinished;
+   motion monitor checks that the machine follows (:mod:`revnm.control.motion_monitor`: a
+   stuck sensor or valve, a failed pump; MotionFault), the clock advances on the state's
+   ``t`` (:mod:`revnm.control.clock`), the reference is sampled and time-scaled by the clock
+   rate, the controller computes the command, the limiter shapes it; past the plan's end the
+   supervisor is told TaskFinished;
 5. the command mode: ``drive`` only while RUNNING on an armed link.
 
 Not real-time: construction, :meth:`ControlLoop.from_config`, and the planning on entering
@@ -54,6 +56,7 @@ from revnm.control.controllers import (
 )
 from revnm.control.estimation import DerivativeEstimator, Measurement, MeasurementFilter
 from revnm.control.limits import CommandLimiter, LimitedCommand
+from revnm.control.motion_monitor import MotionLimits, MotionMonitor
 from revnm.control.start_logic import StartConfig, StartLogic, StartStatus
 from revnm.control.supervisor import (
     ModelFault,
@@ -169,6 +172,7 @@ class ControlLoop:
         supervisor: Supervisor | None = None,
         clock: TrajectoryClock | None = None,
         settings: LoopSettings | None = None,
+        motion_monitor: MotionMonitor | None = None,
     ) -> None:
         self.machine = machine
         self.joints = machine.joint_names
@@ -180,6 +184,7 @@ class ControlLoop:
         self.start_logic = start_logic or StartLogic(
             _dead_zone_for_start(machine, controller), joint_directions(self.kin)
         )
+        self.motion_monitor = motion_monitor or MotionMonitor(self.joints)
         self.checker = checker or SensorChecker(
             self.kin, self.joints, period=machine.sampling_period
         )
@@ -210,6 +215,7 @@ class ControlLoop:
         (:func:`revnm.control.controllers.controller_from_config`), ``approach``
         (:meth:`ApproachLimits.from_config`), ``limits`` (:meth:`CommandLimiter.from_config`),
         ``start`` (:meth:`StartConfig.from_config`), ``checks`` (:meth:`CheckLimits.from_config`),
+        ``monitor`` (:meth:`MotionLimits.from_config`),
         ``estimator`` (:meth:`DerivativeEstimator.from_config`), and the keys
         ``rearm_count`` (states), ``clock_ramp`` (s), ``resume_tolerance`` (rad),
         ``resume_ramp`` (s). ``model``: the deployed RevNM model the ``hybrid`` controller
@@ -224,6 +230,7 @@ class ControlLoop:
         limiter = CommandLimiter.from_config(sec.section("limits", None), machine)
         start_cfg = StartConfig.from_config(sec.section("start", None))
         checks = CheckLimits.from_config(sec.section("checks", None))
+        motion = MotionLimits.from_config(sec.section("monitor", None))
         estimator = DerivativeEstimator.from_config(sec.section("estimator", None), n, period)
         settings = LoopSettings(
             approach,
@@ -248,6 +255,7 @@ class ControlLoop:
             supervisor=supervisor,
             clock=clock,
             settings=settings,
+            motion_monitor=MotionMonitor(joints, motion),
         )
 
     # --- inputs other than states ----------------------------------------------------------
@@ -321,6 +329,12 @@ class ControlLoop:
             self._after(transitions[-1])
             self.clock.update(m.t)
             return self._result(m, transitions, issues, start=start)
+        motion_fault = self.motion_monitor.update(m.t, lead, start, m.u_applied)
+        if motion_fault is not None:
+            transitions.append(sup.handle(motion_fault))
+            self._after(transitions[-1])
+            self.clock.update(m.t)
+            return self._result(m, transitions, issues, start=start)
 
         tau = self.clock.update(m.t, start.clock_cap)
         reference = self.plan.sample(tau).time_scaled(self.clock.rate, self.clock.rate_dot)
@@ -346,6 +360,7 @@ class ControlLoop:
         self.limiter.reset(m.u_applied)
         self.controller.reset()
         self.start_logic.reset()
+        self.motion_monitor.reset()
         settings = self.settings
         if self.plan is None:
             self.plan = with_approach(self.kin, self.task, m.q, settings.approach)

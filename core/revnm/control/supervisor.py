@@ -31,10 +31,10 @@ States::
 
 Inputs are the link's events (:mod:`revnm.protocol.events`: StreamStarted, Armed,
 Disarmed(cause), LinkLost, LinkResumed, StateAccepted) and the supervisor's own (Ready,
-SensorFault, TickOverrun, ModelFault, StartTimeout, TaskFinished, Reset). Each is classified
-into an :class:`Input` (a Disarmed by its cause; a state by its status bits, the link's
-``armed``, the checker's issues and the re-arm count, in that order of priority), then looked
-up. A ModelFault does not stop the machine: the hybrid controller falls back to PD
+SensorFault, TickOverrun, ModelFault, StartTimeout, MotionFault, TaskFinished, Reset). Each is
+classified into an :class:`Input` (a Disarmed by its cause; a state by its status bits, the
+link's ``armed``, the checker's issues and the re-arm count, in that order of priority), then
+looked up. A ModelFault does not stop the machine: the hybrid controller falls back to PD
 (DESIGN.md, Fail safe) and ``model_ok`` records it until Reset.
 
 Sans-IO: no clock, no IO. :meth:`Supervisor.handle` runs every tick (real-time path: a dict
@@ -63,6 +63,7 @@ __all__ = [
     "TABLE",
     "Input",
     "ModelFault",
+    "MotionFault",
     "Ready",
     "Reset",
     "Row",
@@ -121,6 +122,7 @@ class Input(StrEnum):
     TICK_OVERRUN = "tick_overrun"
     MODEL_FAULT = "model_fault"
     START_TIMEOUT = "start_timeout"
+    MOTION_FAULT = "motion_fault"
     TASK_FINISHED = "task_finished"
     RESET = "reset"
 
@@ -176,6 +178,14 @@ class StartTimeout:
 
 
 @dataclass(frozen=True, slots=True)
+class MotionFault:
+    """The machine does not move as commanded (:mod:`revnm.control.motion_monitor`): a stuck
+    sensor or valve, a failed pump."""
+
+    detail: str
+
+
+@dataclass(frozen=True, slots=True)
 class TaskFinished:
     """The trajectory clock passed the task's duration."""
 
@@ -194,6 +204,7 @@ SupervisorInput = (
     | TickOverrun
     | ModelFault
     | StartTimeout
+    | MotionFault
     | TaskFinished
     | Reset
     | StreamStarted
@@ -306,6 +317,7 @@ TABLE: Final[Mapping[tuple[State, Input], tuple[State, str]]] = {
     **{(s, Input.MODEL_FAULT): (s, "model output rejected") for s in _HOLDING_ANYWAY},
     (R, Input.MODEL_FAULT): (R, "model output rejected: PD takes over"),
     (R, Input.START_TIMEOUT): (F, "commanded but never moved: hydraulic fault"),
+    (R, Input.MOTION_FAULT): (F, "not moving as commanded: sensor or hydraulic fault"),
     (R, Input.TASK_FINISHED): (D, "task finished: holding"),
     (W, Input.RESET): (W, "reset: no stream yet"),
     (H, Input.RESET): (H, "reset"),
@@ -328,6 +340,7 @@ _RESTART_COUNT: Final = frozenset(
         Input.SENSOR_FAULT,
         Input.STATE_ENABLE_OFF,
         Input.START_TIMEOUT,
+        Input.MOTION_FAULT,
         Input.TICK_OVERRUN,
         Input.RESET,
     }
@@ -496,6 +509,8 @@ class Supervisor:
                 return Input.MODEL_FAULT, detail, streak
             case StartTimeout(waited=waited):
                 return Input.START_TIMEOUT, f"after {waited:.2f} s", 0
+            case MotionFault(detail=detail):
+                return Input.MOTION_FAULT, detail, 0
             case TaskFinished():
                 return Input.TASK_FINISHED, "", streak
             case Reset(reason=reason):

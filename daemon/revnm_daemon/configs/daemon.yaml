@@ -36,3 +36,7 @@ control:                      # revnm.control.ControlLoop.from_config
     kp: {boom: 20.0, arm: 15.0}   # u per rad
     kd: {boom: 0.2, arm: 0.1}     # u per rad/s
     scale: {boom: 1.0, arm: 0.5}  # share of the dead zone compensated (arm load overruns)
+  # Optional sections, defaults documented in revnm.control: approach, limits, start, checks,
+  # estimator and the motion monitor (stuck sensor or valve, failed pump: a latched fault):
+  # monitor: {max_error: 0.15, error_time: 0.25, stall_time: 3.0, hard_command: 0.4,
+  #           hard_stall_time: 0.6}   # rad, s, s, |u|, s (revnm.control.motion_monitor)

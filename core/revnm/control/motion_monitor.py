@@ -1,0 +1,138 @@
+"""Is the machine moving as commanded? The supervisor's ``MotionFault`` input (sans-IO).
+
+Some faults leave every measurement plausible: a stuck angle sensor (the cab cannot tell, the
+plausibility checks see a joint at rest), a valve spool stuck open or closed, a failed pump.
+They show in the motion instead: the reference runs away from the measured joint, or a joint
+commanded beyond its dead zone does not move in the commanded direction. While RUNNING, per
+joint, the monitor faults when
+
+==============  ======================================================================  ======
+check           fails when                                                              default
+==============  ======================================================================  ======
+tracking error  |q_ref - q| > ``max_error`` rad for ``error_time`` s in a row            0.15 rad,
+                                                                                        0.25 s
+stall           commanded and not moving as commanded (the start logic's ``waiting``)   3.0 s
+                for ``stall_time`` s in a row while FOLLOWING (STARTING has its own
+                timeout)
+hard stall      the same with the applied command at least ``hard_command`` (|u|) for   0.4,
+                ``hard_stall_time`` s in a row                                          0.6 s
+==============  ======================================================================  ======
+
+Why these values (``tools/evaluate.py`` runs of PD, PD with compensation and the hybrid on
+four paths, clean and with 5 % loss, 24 runs): the largest joint error while following was
+0.054 rad (a third of ``max_error``); the longest stall while following 1.55 s (the boom, PD
+with compensation on the line path: held just beyond its dead zone against gravity at almost
+no speed), but with |u| >= 0.4 never longer than 0.20 s (valve lag and a direction change):
+a valve opened that far moves its joint unless something is broken. A stuck angle sensor
+shows as a hard stall (the controller opens the valve fully while the reading stands still;
+the tracking error can stay small where the reference turns); a failed pump as a tracking
+error. What the monitor cannot see: a sensor that is wrong but moves plausibly (an offset),
+which the controller tracks as truth.
+
+Real-time path: :meth:`MotionMonitor.update` (a few vector comparisons; the message string is
+built only when a check fails).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from revnm.config import Section
+from revnm.control.start_logic import StartPhase, StartStatus
+from revnm.control.supervisor import MotionFault
+
+__all__ = ["MotionLimits", "MotionMonitor"]
+
+FloatArray = np.ndarray
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """max_error: rad; error_time, stall_time, hard_stall_time: s; hard_command: command
+    units (see the module docstring)."""
+
+    max_error: float = 0.15
+    error_time: float = 0.25
+    stall_time: float = 3.0
+    hard_command: float = 0.4
+    hard_stall_time: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not (
+            self.max_error > 0.0
+            and self.error_time >= 0.0
+            and 0.0 < self.hard_stall_time <= self.stall_time
+            and 0.0 < self.hard_command <= 1.0
+        ):
+            raise ValueError(f"invalid motion limits {self}")
+
+    @classmethod
+    def from_config(cls, sec: Section) -> MotionLimits:
+        d = cls()
+        out = cls(
+            max_error=sec.number("max_error", d.max_error, gt=0.0),
+            error_time=sec.number("error_time", d.error_time, ge=0.0),
+            stall_time=sec.number("stall_time", d.stall_time, gt=0.0),
+            hard_command=sec.number("hard_command", d.hard_command, gt=0.0, le=1.0),
+            hard_stall_time=sec.number("hard_stall_time", d.hard_stall_time, gt=0.0),
+        )
+        sec.done()
+        return out
+
+
+class MotionMonitor:
+    """See the module docstring. `joints`: names, for the fault's message."""
+
+    def __init__(self, joints: Sequence[str], limits: MotionLimits | None = None) -> None:
+        self.joints = tuple(joints)
+        self.limits = limits or MotionLimits()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the history (on entering RUNNING: a new start or a resume)."""
+        n = len(self.joints)
+        self._error_since = np.full(n, np.nan)
+        self._stall_since = np.full(n, np.nan)
+        self._hard_since = np.full(n, np.nan)
+
+    def update(
+        self, t: float, lead: FloatArray, start: StartStatus, u_applied: FloatArray
+    ) -> MotionFault | None:
+        """One RUNNING tick at sample time t (s): the reference's lead q_ref - q (rad), the
+        start logic's status of this tick and the cab's applied command. Real-time path."""
+        lim = self.limits
+        large = np.abs(np.asarray(lead, dtype=float)) > lim.max_error
+        stalled = start.waiting & (start.phase is StartPhase.FOLLOWING)
+        hard = stalled & (np.abs(np.asarray(u_applied, dtype=float)) >= lim.hard_command)
+        error_for = _run_length(self._error_since, large, t)
+        stall_for = _run_length(self._stall_since, stalled, t)
+        hard_for = _run_length(self._hard_since, hard, t)
+        if np.any(error_for >= lim.error_time):  # NaN (inactive) compares False
+            j = int(np.nanargmax(error_for))
+            return MotionFault(
+                f"{self.joints[j]} tracking error {float(lead[j]):+.3f} rad beyond "
+                f"{lim.max_error} rad for {float(error_for[j]):.2f} s"
+            )
+        if np.any(hard_for >= lim.hard_stall_time):
+            j = int(np.nanargmax(hard_for))
+            return MotionFault(
+                f"{self.joints[j]} commanded at |u| >= {lim.hard_command} but not moving for "
+                f"{float(hard_for[j]):.2f} s"
+            )
+        if np.any(stall_for >= lim.stall_time):
+            j = int(np.nanargmax(stall_for))
+            return MotionFault(
+                f"{self.joints[j]} commanded but not moving for {float(stall_for[j]):.2f} s"
+            )
+        return None
+
+
+def _run_length(since: FloatArray, active: FloatArray, t: float) -> FloatArray:
+    """Update `since` in place (the sample time each active run began, NaN when inactive)
+    and return how long each run has lasted at t, s (NaN when inactive)."""
+    since[~active] = np.nan
+    since[active & np.isnan(since)] = t
+    return t - since
