@@ -360,7 +360,14 @@ class CabRig:
                     self.answered = True
             elif isinstance(event, Dropped):
                 self.log.debug("dropped", reason=event.reason.value, detail=event.detail)
-                if data is not None and not self.answered and isinstance(event.reason, DropReason):
+                # a second controller's refused drive is no answer: lockstep would move on
+                # before the driving one's command arrived (then a stale ack)
+                if (
+                    data is not None
+                    and not self.answered
+                    and isinstance(event.reason, DropReason)
+                    and event.reason is not DropReason.FOREIGN_CONTROLLER
+                ):
                     self._check_refused_answer(data)
             elif isinstance(event, WatchdogTripped):
                 self.log.warning("watchdog_tripped", silent_since=event.silent_since, k=self.k)

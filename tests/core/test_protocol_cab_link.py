@@ -30,6 +30,7 @@ CONTROLLER_EPOCH = 31337
 KEY = b"cab-link-test-key-0123"
 NEUTRAL = {"boom": 0.0, "arm": 0.0}
 DRIVE_U = {"boom": 0.5, "arm": -0.5}
+OTHER_U = {"boom": -0.9, "arm": 0.9}
 
 
 def command_bytes(
@@ -175,11 +176,35 @@ def test_drive_seq_must_grow_within_a_controller_epoch() -> None:
     assert reasons(cab.receive_datagram(command_bytes(0, 2), 0.11)) == ["stale"]
     assert of_type(cab.receive_datagram(command_bytes(7, 2), 0.11), CommandApplied)
     assert reasons(cab.receive_datagram(command_bytes(6, 2), 0.11)) == ["stale"]  # reordered
-    # A new controller epoch (a restarted daemon) starts its own count.
-    other = cab.receive_datagram(command_bytes(0, 2, epoch=CONTROLLER_EPOCH + 1), 0.12)
-    assert of_type(other, CommandApplied)
+    # A new controller epoch (a restarted daemon) starts its own count, once the one that
+    # drove has been silent for the watchdog time (the cab tripped meanwhile: hold first).
+    new = CONTROLLER_EPOCH + 1
+    assert of_type(cab.receive_datagram(hold_bytes(0, 2, epoch=new), 0.40), CommandApplied)
+    assert of_type(cab.receive_datagram(command_bytes(1, 2, epoch=new), 0.41), CommandApplied)
     # ...and the old epoch is still remembered.
-    assert reasons(cab.receive_datagram(command_bytes(7, 2), 0.13)) == ["duplicate"]
+    assert reasons(cab.receive_datagram(command_bytes(7, 2), 0.42)) == ["duplicate"]
+
+
+def test_a_second_live_controller_never_takes_over_the_valves() -> None:
+    cab = cab_driving()  # controller epoch E drove at t = 0.1
+    other = CONTROLLER_EPOCH + 1
+    events = cab.receive_datagram(command_bytes(0, 2, epoch=other, u=OTHER_U), 0.12)
+    assert reasons(events) == ["foreign_controller"]
+    assert dict(cab.valve_command) == DRIVE_U
+    # E goes on driving; the other stays refused as long as E is heard within the watchdog
+    for k in range(2, 12):
+        now = 0.1 + 0.05 * k
+        assert of_type(cab.receive_datagram(command_bytes(k, 2), now), CommandApplied)
+        refused = cab.receive_datagram(command_bytes(k, 2, epoch=other, u=OTHER_U), now)
+        assert reasons(refused) == ["foreign_controller"]
+    # a hold of the other is still applied (neutral is always safe) but does not take over
+    assert of_type(cab.receive_datagram(hold_bytes(20, 2, epoch=other), 0.70), CommandApplied)
+    assert cab.mode is CabMode.HOLDING
+    assert reasons(cab.receive_datagram(command_bytes(21, 2, epoch=other), 0.71)) == [
+        "foreign_controller"
+    ]
+    assert of_type(cab.receive_datagram(command_bytes(12, 2), 0.72), CommandApplied)
+    assert cab.dropped == {"foreign_controller": 12}
 
 
 def test_a_hold_is_always_applied_but_never_lowers_the_bar_for_drives() -> None:

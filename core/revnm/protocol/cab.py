@@ -126,6 +126,8 @@ class CabLink:
         self._next_seq = 0
         self._recent_seqs: deque[int] = deque(maxlen=RECENT_STATES)
         self._command_seq_by_epoch: OrderedDict[int, int] = OrderedDict()
+        self._driver_epoch: int | None = None  # the controller epoch whose drive was applied
+        self._driver_heard_at = -math.inf  # when a command of that epoch was last applied
         self._pending: list[CabEvent] = []  # events raised by state_datagram, delivered later
 
     # --- read-only view for the shell ---
@@ -166,7 +168,9 @@ class CabLink:
         Never raises for any `data`. A hold is always applied once authenticated and decoded;
         a drive only when it names exactly the joints, acks this epoch and one of the 3 most
         recent states, has a seq above the last applied command's of its controller epoch,
-        and the watchdog is not tripped. Real-time path.
+        the watchdog is not tripped, and it comes from the controller epoch that drives, or
+        that one has been silent for the watchdog time (a second live controller, e.g. a
+        daemon started twice, never takes over the valves). Real-time path.
         """
         events = self._take_pending()
         events.extend(self._advance(now))
@@ -178,7 +182,7 @@ class CabLink:
             return self._drop(events, DropReason.UNEXPECTED_KIND, "state")
         if message.mode is Mode.HOLD:
             return self._apply(events, message, _Input.HOLD, now)
-        refusal = self._drive_refusal(message)
+        refusal = self._drive_refusal(message, now)
         if refusal is not None:
             return self._drop(events, *refusal)
         return self._apply(events, message, _Input.DRIVE, now)
@@ -256,9 +260,12 @@ class CabLink:
         self._drive_u = self._neutral
         return [WatchdogTripped(self._last_applied_at)]
 
-    def _drive_refusal(self, drive: CommandMessage) -> tuple[DropReason, str] | None:
+    def _drive_refusal(
+        self, drive: CommandMessage, now: float
+    ) -> tuple[DropReason, str] | None:
         """Why a decoded drive must not be applied now, or None when it may (PROTOCOL.md,
-        Freshness at the cab and Cab watchdog)."""
+        Freshness at the cab and Cab watchdog; the second live controller: see
+        `receive_datagram`)."""
         ack_epoch, ack_seq = drive.ack
         if drive.u.keys() != self._joint_set:
             return DropReason.JOINT_MISMATCH, f"u: {sorted(drive.u)}"
@@ -272,6 +279,9 @@ class CabLink:
             return reason, f"seq {drive.seq}"
         if (self._mode, _Input.DRIVE) not in _TRANSITIONS:
             return DropReason.AWAITING_HOLD, f"seq {drive.seq}"
+        driver = self._driver_epoch
+        if driver not in (None, drive.epoch) and now < self._driver_heard_at + self.watchdog:
+            return DropReason.FOREIGN_CONTROLLER, f"epoch {drive.epoch} while {driver} drives"
         return None
 
     def _apply(
@@ -283,6 +293,10 @@ class CabLink:
         self._last_applied_at = now
         self.last_command = command
         self._remember_command_seq(command.epoch, command.seq)
+        if kind is _Input.DRIVE:
+            self._driver_epoch = command.epoch
+        if command.epoch == self._driver_epoch:
+            self._driver_heard_at = now
         if previous is CabMode.TRIPPED:
             events.append(WatchdogCleared(command))
         events.append(CommandApplied(command))

@@ -54,6 +54,9 @@ class DropReason(StrEnum):
     """Cab: a drive whose ack is not one of the 3 most recent states sent."""
     AWAITING_HOLD = "awaiting_hold"
     """Cab: a fresh drive refused because the watchdog tripped and no hold came since."""
+    FOREIGN_CONTROLLER = "foreign_controller"
+    """Cab: a drive of another controller epoch while the one that drives is live (its last
+    command applied within the watchdog time)."""
 
 
 class DisarmCause(StrEnum):
