@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
+from revnm_tools.campaign import first_period_after
 from revnm_tools.closed_loop import SHIPPED
 from revnm_tools.closed_loop import ClosedLoopSession as _Session
 from revnm_tools.closed_loop import read_telemetry as _telemetry
@@ -56,10 +57,6 @@ async def test_pd_baselines_track_the_simulation_circle(tmp_path: Path, kind: st
     assert np.all(rows["u_boom"][-5:] == 0.0) and np.all(rows["u_arm"][-5:] == 0.0)
 
 
-def _first_period_after(rows: np.ndarray, t: float) -> int:
-    return int(np.argmax(rows["sim_time"] >= t))
-
-
 async def test_link_loss_and_sensor_fault_end_in_neutral_and_rearm(tmp_path: Path) -> None:
     """Commands lost for 1 s, then a NaN boom angle for 0.5 s, while the circle runs."""
     scenario = tmp_path / "faults.yaml"
@@ -82,21 +79,21 @@ async def test_link_loss_and_sensor_fault_end_in_neutral_and_rearm(tmp_path: Pat
     rows = session.rows()
     tel = _telemetry(session.telemetry())
     # link loss: the cab watchdog (250 ms) brings the valves to neutral within 300 ms
-    k0 = _first_period_after(rows, 30.0)
+    k0 = first_period_after(rows, 30.0)
     neutral = (rows["u_boom"] == 0.0) & (rows["u_arm"] == 0.0)
     assert not neutral[k0 - 1]  # it was driving
     k_neutral = k0 + int(np.argmax(neutral[k0:]))
     assert (k_neutral - k0) * PERIOD <= 0.3
-    assert np.all(neutral[k_neutral : _first_period_after(rows, 31.0)])
+    assert np.all(neutral[k_neutral : first_period_after(rows, 31.0)])
     assert rows["status"][k_neutral + 1] & 8  # cab watchdog bit raised
     # after the link is back the daemon re-arms (20 good states) and drives again
-    k1 = _first_period_after(rows, 31.0)
+    k1 = first_period_after(rows, 31.0)
     k_drive = k1 + int(np.argmax(~neutral[k1:]))
     assert (k_drive - k1) >= 20
     # sensor fault: bit 4 from the cab, the daemon answers hold at once
-    k2 = _first_period_after(rows, 36.0)
+    k2 = first_period_after(rows, 36.0)
     assert rows["status"][k2] & 4
-    assert np.all(neutral[k2 + 1 : _first_period_after(rows, 36.5)])
+    assert np.all(neutral[k2 + 1 : first_period_after(rows, 36.5)])
     assert "cab_fault" in set(tel["state"])
 
 
@@ -152,7 +149,7 @@ async def test_kill_9_ends_in_neutral_and_the_restart_rearms_after_20_states(
         await asyncio.sleep(0.5)
     rows = session.rows()
     neutral = (rows["u_boom"] == 0.0) & (rows["u_arm"] == 0.0)
-    k_kill = _first_period_after(rows, t_kill)
+    k_kill = first_period_after(rows, t_kill)
     k_neutral = k_kill + int(np.argmax(neutral[k_kill:]))
     # the record is chunked: t_kill is at most one chunk (1 s) before the real kill, and the
     # valves must be neutral within 300 ms of simulated time after the commands stopped

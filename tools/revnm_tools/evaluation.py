@@ -372,7 +372,7 @@ async def _wait_terminal(session: ClosedLoopSession, timeout: float) -> dict[str
             await asyncio.sleep(0.02)
 
 
-def _patch_daemon_config(config: Path, overrides: Mapping[str, Any]) -> None:
+def patch_daemon_config(config: Path, overrides: Mapping[str, Any]) -> None:
     """Top-level daemon overrides (ClosedLoopSession only replaces ``control`` keys)."""
     if not overrides:
         return
@@ -433,7 +433,7 @@ async def _run_once(
     session = ClosedLoopSession(
         folder, hil_args=tuple(hil_args), task=dict(task_config), controller=dict(spec.controller)
     )
-    _patch_daemon_config(session.config, spec.daemon)
+    patch_daemon_config(session.config, spec.daemon)
     state, error, metrics = None, None, {}
     event: dict[str, Any] = {}
     try:

@@ -1,5 +1,5 @@
-"""Reliability campaign (issue 7, first part): real revnm-hil and revnm-daemon processes on
-loopback, one command, a JSON and a Markdown report.
+"""Reliability campaign (issue 7): real revnm-hil and revnm-daemon processes on loopback, one
+command, a JSON and a Markdown report.
 
 Every item runs `ClosedLoopSession` (lockstep pacing: simulated time, the cab watchdog of
 250 ms = 5 periods of 50 ms, every fault window on simulated time) and reads what happened
@@ -42,10 +42,13 @@ checks ``{"name", "goal", "value", "passed"}``.
    ``stopped`` log counters, the HIL's control-socket ``dropped`` counters, by reason, each
    grew by at least the number sent of that kind, and the kernel dropped none:
    ``/proc/net/udp``), the session keeps running, and the key's bytes (raw, hex lower and
-   upper case) appear in no log, telemetry, record or sidecar file. Then, measured but not
-   a check: correctly signed drives from a second live controller epoch acking the cab's
-   current state (PROTOCOL.md has no rule against them): the periods applied are reported
-   under ``findings``.
+   upper case) appear in no log, telemetry, record or sidecar file. Then correctly signed
+   drives of a second live controller epoch acking the cab's current state (a daemon
+   started twice): none applied, each counted (``foreign_controller``, or ``stale_ack`` for
+   one acking a state no longer among the 3 most recent). PROTOCOL.md's cab freshness rule
+   lets a new controller epoch drive at once; the cab here also requires the epoch that
+   drives to have been silent for the watchdog time (found by this campaign: before, the
+   second controller's drives were applied).
 4. ``fuzz``: an unauthenticated session (so the datagrams reach the decoder). F datagrams to
    each receiver: half random bytes (0..1300 bytes), half mutations of valid datagrams of a
    foreign epoch (bit flips, truncation, insertion, byte overwrite, splice), sent in batches
@@ -76,6 +79,13 @@ checks ``{"name", "goal", "value", "passed"}``.
    over the seqs both saw, the HIL's states sent minus lost minus the daemon's link drops
    equal its rows (+- 2); no error line or traceback in the daemon log; no false trip (no
    fault / cab_fault / estop, RUNNING left only for done); every process exited 0.
+
+7. ``faults``: sensor (NaN, out of range, dropout, stuck), valve (stuck), pump (failure),
+   e-stop and operator release during motion, each in its own session: the documented safe
+   state, in time, held while the fault lasts, re-armed after it where it recovers
+   (:mod:`revnm_tools.machine_faults`, which documents the cases and goals).
+8. ``model``: a model that outputs NaN, corrupt and mismatched ONNX files at start and at
+   deploy (:mod:`revnm_tools.model_faults`).
 
 Usage: tools/reliability.py [--quick] [--only ITEM ...] [--seed 0] [--out DIR]
 """
@@ -113,40 +123,23 @@ from revnm.protocol import (
     encode,
 )
 from revnm_hil.faults import MAX_FAULTS
+from revnm_tools import machine_faults
+from revnm_tools.campaign import (
+    ARMING_STATES,
+    GOAL_NEUTRAL_S,
+    check,
+    clean_exit,
+    first_period_after,
+    long_task,
+    neutral_periods,
+    wait_sim_time,
+)
 from revnm_tools.closed_loop import PERIOD, ClosedLoopSession, read_telemetry
 
-GOAL_NEUTRAL_S = 0.3
-"""s: valves neutral within this much simulated time of a loss of commands."""
-ARMING_STATES = 20
-"""PROTOCOL.md, Arming: consecutive good states before drive."""
 MARKER_U = {"boom": 0.77, "arm": -0.77}
 """Normalised command carried by every forged drive: never seen in a genuine record."""
 FORGED_SEQ = 4_000_000_000
 """seq of forged commands (>= this): a genuine daemon never gets there in a campaign."""
-
-Check = dict[str, Any]
-
-
-def check(name: str, goal: str, value: Any, passed: bool) -> Check:
-    """One line of the report: what was checked, the goal, the measured value, pass/fail."""
-    return {"name": name, "goal": goal, "value": value, "passed": bool(passed)}
-
-
-def clean_exit(exit_codes: list[int], *, as_count: bool = False) -> Check:
-    """The check every item ends with: each process it ran exited 0 (reported as the codes,
-    or as ``ok/total`` for many sessions)."""
-    ok = sum(c == 0 for c in exit_codes)
-    value: Any = f"{ok}/{len(exit_codes)}" if as_count else exit_codes
-    return check("processes ended cleanly", "exit 0", value, ok == len(exit_codes))
-
-
-def _neutral(rows: np.ndarray) -> np.ndarray:
-    return (rows["u_boom"] == 0.0) & (rows["u_arm"] == 0.0)
-
-
-def _first_period_after(rows: np.ndarray, t: float) -> int:
-    """Index of the first period whose sample instant is at or after `t` (s, simulated)."""
-    return int(np.argmax(rows["sim_time"] >= t))
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -161,25 +154,6 @@ def _stats(values: list[float]) -> dict[str, float | None]:
         "max": float(a.max()),
         "n": int(a.size),
     }
-
-
-async def _wait_sim_time(session: ClosedLoopSession, t: float, timeout: float) -> None:
-    """Wait until the HIL record reaches simulated time `t` (s)."""
-    async with asyncio.timeout(timeout):
-        while True:
-            if session.hil.proc is not None and session.hil.proc.returncode is not None:
-                raise RuntimeError(f"revnm-hil exited: {session.hil.stderr_text()[-2000:]}")
-            try:
-                rows = session.rows()
-            except (OSError, ValueError):  # the header may be rewritten under us
-                rows = np.empty(0)
-            if rows.size and rows["sim_time"][-1] >= t:
-                return
-            await asyncio.sleep(0.2)
-
-
-def _long_task(laps: int) -> dict[str, Any]:
-    return {"kind": "circle", "preset": "simulation", "laps": laps}
 
 
 def _udp_sockets(port: int) -> list[list[str]]:
@@ -230,13 +204,13 @@ consecutive sessions."""
 
 def _analyse_outages(rows: np.ndarray, outages: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per outage of one session: latency to neutral (s), re-arm periods (see docstring)."""
-    neutral = _neutral(rows)
+    neutral = neutral_periods(rows)
     per: list[dict[str, Any]] = []
     for i, o in enumerate(outages):
-        k0 = _first_period_after(rows, o["start"])
-        k1 = _first_period_after(rows, o["end"])
+        k0 = first_period_after(rows, o["start"])
+        k1 = first_period_after(rows, o["end"])
         last = i + 1 == len(outages)
-        k_next = rows.size if last else _first_period_after(rows, outages[i + 1]["start"])
+        k_next = rows.size if last else first_period_after(rows, outages[i + 1]["start"])
         k_neutral = k0 + int(np.argmax(neutral[k0:k1])) if neutral[k0:k1].any() else None
         driving = np.flatnonzero(~neutral[k1:k_next])
         k_drive = k1 + int(driving[0]) if driving.size else None
@@ -271,10 +245,10 @@ async def _link_loss_session(
     laps = int(t_end / 10.0) + 5  # 10 s per lap; the clock stops while holding
     wall0 = time.monotonic()
     async with ClosedLoopSession(
-        out, hil_args=("--scenario", str(scenario), "--seed", str(seed)), task=_long_task(laps)
+        out, hil_args=("--scenario", str(scenario), "--seed", str(seed)), task=long_task(laps)
     ) as session:
         await session.wait_for_state(session.daemons[0], "running")
-        await _wait_sim_time(session, t_end, timeout=60 + 2.0 * t_end)
+        await wait_sim_time(session, t_end, timeout=60 + 2.0 * t_end)
     rows = session.rows()
     info = {
         "wall_s": round(time.monotonic() - wall0, 2),
@@ -402,7 +376,7 @@ async def kill_restart(out: Path, repeats: int = 5, seed: int = 0) -> dict[str, 
     wall0 = time.monotonic()
     # 20 laps (200 s): each restart begins the task anew; the daemon builds the whole
     # reference at start (about 10 ms per lap), so no more than needed
-    async with ClosedLoopSession(out, task=_long_task(20)) as session:
+    async with ClosedLoopSession(out, task=long_task(20)) as session:
         await session.wait_for_state(session.daemons[0], "running")
         for repeat in range(repeats):
             daemon = session.daemons[-1]
@@ -433,7 +407,7 @@ async def kill_restart(out: Path, repeats: int = 5, seed: int = 0) -> dict[str, 
         await asyncio.sleep(1.5)  # a chunk of the record flushed past the last restart
     wall = time.monotonic() - wall0
     rows = session.rows()
-    neutral = _neutral(rows)
+    neutral = neutral_periods(rows)
     received = rows["received"]
     for kill in kills:
         k_b = kill["k_before"]
@@ -570,12 +544,8 @@ PROBE_U = {"boom": 0.55, "arm": -0.55}
 async def _second_controller_probe(
     session: ClosedLoopSession, sender: _Sender, key: bytes, hil_epoch: int, count: int
 ) -> dict[str, Any]:
-    """Correctly signed drives of a second controller epoch acking the cab's current state.
-
-    PROTOCOL.md's freshness at the cab has no rule against a second live controller epoch,
-    so these may be applied: measured (periods applied, in the report's findings), not a
-    rejection check.
-    """
+    """Correctly signed drives of a second controller epoch acking the cab's current state,
+    while the daemon drives: the cab refuses a second live controller (`CabLink`)."""
     second = secrets.randbelow(2**62) + 1
     sent = 0
     for _ in range(count):
@@ -612,7 +582,7 @@ async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, An
     key_file.chmod(0o600)
     other_key = secrets.token_bytes(32)
     daemon_epoch = rng.randrange(1, 2**62)
-    session = ClosedLoopSession(out, hil_args=("--key-file", str(key_file)), task=_long_task(100))
+    session = ClosedLoopSession(out, hil_args=("--key-file", str(key_file)), task=long_task(100))
     config = yaml.safe_load(session.config.read_text())
     config.update(key_file=str(key_file), epoch=daemon_epoch)
     session.config.write_text(yaml.safe_dump(config, sort_keys=False))
@@ -667,6 +637,7 @@ async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, An
             sup_state = [e.get("state") for e in daemon.events("supervisor")][-1]
             probe = await _second_controller_probe(session, sender, key, hil_epoch, m // 10 + 1)
             await asyncio.sleep(1.5)  # the probe's periods flushed to the record
+            probed = await session.hil.control({"cmd": "status"})
     finally:
         sender.close()
     wall = time.monotonic() - wall0
@@ -700,6 +671,7 @@ async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, An
     probe["applied_periods"] = int(
         ((rows["u_boom"] == PROBE_U["boom"]) & (rows["u_arm"] == PROBE_U["arm"])).sum()
     )
+    probe["refused"] = dict(Counter(probed["dropped"]) - Counter(after["dropped"]))
     leaks = _key_leaks(key, out, session)
     checks = [
         *(
@@ -731,6 +703,18 @@ async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, An
             sup_state,
             still_running and sup_state in ("running", "done"),
         ),
+        check(
+            "HIL applied no drive of a second live controller epoch (record)",
+            "0 periods",
+            probe["applied_periods"],
+            probe["applied_periods"] == 0,
+        ),
+        check(
+            "HIL counted the second controller's drives (foreign_controller, stale_ack)",
+            f"= {probe['sent']}",
+            sum(probe["refused"].values()),
+            sum(probe["refused"].values()) >= probe["sent"],
+        ),
         check("key bytes in no log / telemetry / record", "0 files", leaks, not leaks),
         clean_exit(session.exit_codes),
     ]
@@ -741,11 +725,6 @@ async def authentication(out: Path, m: int = 200, seed: int = 0) -> dict[str, An
         "daemon_dropped": dict(d_drop),
         "hil_dropped_delta": dict(h_drop),
         "second_controller_epoch": probe,
-        "findings": [
-            f"the cab applied {probe['applied_periods']} periods of drive from a second, "
-            f"live controller epoch acking its current state ({probe['sent']} sent): "
-            "PROTOCOL.md has no rule against it (only the HMAC key keeps it out)"
-        ],
         "checks": checks,
     }
 
@@ -835,7 +814,7 @@ async def fuzzing(out: Path, n: int = 10**6, seed: int = 0) -> dict[str, Any]:
     sender = _Sender()
     wall0 = time.monotonic()
     fuzz_wall: dict[str, float] = {}
-    async with ClosedLoopSession(out, task=_long_task(100)) as session:
+    async with ClosedLoopSession(out, task=long_task(100)) as session:
         daemon = session.daemons[0]
         await session.wait_for_state(daemon, "running")
         dport, hport = session.controller_port, session.hil.port
@@ -1145,10 +1124,10 @@ async def soak(out: Path, ticks: int = SOAK_FULL_TICKS, seed: int = 0) -> dict[s
     session = ClosedLoopSession(
         out,
         hil_args=("--scenario", str(scenario), "--seed", str(seed)),
-        task=_long_task(laps),
+        task=long_task(laps),
         controller=dict(spec.controller),
     )
-    evaluation._patch_daemon_config(session.config, spec.daemon)
+    evaluation.patch_daemon_config(session.config, spec.daemon)
     samples: list[tuple[float, int | None]] = []
     rss_warm = rss_end = None
     wall0 = time.monotonic()
@@ -1156,15 +1135,15 @@ async def soak(out: Path, ticks: int = SOAK_FULL_TICKS, seed: int = 0) -> dict[s
         daemon = session.daemons[0]
         pid = daemon.proc.pid
         await session.wait_for_state(daemon, "running")
-        await _wait_sim_time(session, t_warm, timeout=60 + t_warm)
+        await wait_sim_time(session, t_warm, timeout=60 + t_warm)
         rss_warm = _vm_rss_kb(pid)
         samples.append((t_warm, rss_warm))
         t_next, step = t_warm, max(60.0, (t_end - t_warm) / 20)
         while t_next + step < t_end:
             t_next += step
-            await _wait_sim_time(session, t_next, timeout=60 + step)
+            await wait_sim_time(session, t_next, timeout=60 + step)
             samples.append((t_next, _vm_rss_kb(pid)))
-        await _wait_sim_time(session, t_end, timeout=60 + t_end)
+        await wait_sim_time(session, t_end, timeout=60 + t_end)
         rss_end = _vm_rss_kb(pid)
         samples.append((t_end, rss_end))
         sim_wall = time.monotonic() - wall0
@@ -1290,6 +1269,7 @@ SIZES = {  # (full, quick)
     "fuzz": (10**6, 10**4),
     "degradation": (len(DEGRADATION_LEVELS), 2),
     "soak": (SOAK_FULL_TICKS, 2_000),
+    "faults": (len(machine_faults.CASES), len(machine_faults.QUICK_CASES)),
 }
 ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
     "link_loss": link_loss,
@@ -1298,6 +1278,7 @@ ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
     "fuzz": fuzzing,
     "degradation": degradation,
     "soak": soak,
+    "faults": machine_faults.machine_faults,
 }
 
 
@@ -1370,6 +1351,7 @@ def markdown(report: dict[str, Any]) -> str:
             f"link loss latency to neutral, s: min {ll['min']:.3f}, median "
             f"{ll['median']:.3f}, p99 {ll['p99']:.3f}, max {ll['max']:.3f} (n {ll['n']})",
         ]
+    lines += machine_faults.markdown_cases(report["items"].get("faults", {}).get("cases", {}))
     walls = ", ".join(f"{n} {r.get('item_wall_s', 0):.0f} s" for n, r in report["items"].items())
     lines += ["", f"wall time per item: {walls}", ""]
     return "\n".join(lines)
