@@ -275,7 +275,24 @@ def load_model(path: str | Path, machine: MachineDescription) -> RevnmModel:
         model.warm_up()
     except Exception as exc:
         raise ModelError(path, f"warm-up run failed: {exc}") from None
+    _check_finite(path, model)
     return model
+
+
+def _check_finite(path: Path, model: RevnmModel) -> None:
+    """Refuse a model whose outputs are not finite at the middle of its trained range (a
+    broken export or training run; a model that fails only somewhere is the controller's
+    business: PD alone in those ticks)."""
+    norm = model.meta["normalisation"]
+    try:
+        h = [np.add(norm[f"{j}.h"]["min"], norm[f"{j}.h"]["max"]) / 2 for j in model.joints]
+        dx = [np.add(norm[f"{j}.dx"]["min"], norm[f"{j}.dx"]["max"]) / 2 for j in model.joints]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(path, f"metadata normalisation malformed: {exc!r}") from None
+    t, s = model.terms_all(h)
+    inverse = [u for u, _, _ in model.inverse_all(h, dx)]
+    if not (np.isfinite(t).all() and np.isfinite(s).all() and np.isfinite(inverse).all()):
+        raise ModelError(path, "outputs are not finite at the middle of the trained range")
 
 
 class ModelSlot:
@@ -283,12 +300,15 @@ class ModelSlot:
 
     ``slot.model`` is read by the tick (a plain attribute read); :meth:`load` and
     :meth:`refresh` run off the tick. A failed load keeps the previous model and records the
-    error in ``last_error``.
+    error in ``last_error``. A loaded model waits in ``candidate`` until the shell has
+    handed it to the controller and calls :meth:`commit` (a controller that refuses it
+    keeps the previous one, and so does the slot).
     """
 
     def __init__(self, machine: MachineDescription, model: RevnmModel | None = None) -> None:
         self.machine = machine
         self.model = model
+        self.candidate: RevnmModel | None = None
         self.last_error: ModelError | None = None
         self._lock = threading.Lock()
         # the file of the model handed in is the one in use: without its stamp the first
@@ -297,7 +317,8 @@ class ModelSlot:
         self._stamp: tuple[int, int, int] | None = None if model is None else _stamp(model.path)
 
     def load(self, path: str | Path) -> bool:
-        """Load ``path``; True if it is now in use, False (previous model kept) otherwise."""
+        """Load ``path`` into ``candidate``; True if it loaded, False (previous model kept)
+        otherwise."""
         with self._lock:
             stamp = _stamp(Path(path))
             try:
@@ -306,14 +327,19 @@ class ModelSlot:
                 self.last_error = exc
                 self._stamp = stamp  # don't retry the same broken file on every refresh
                 return False
-            self.model = model
+            self.candidate = model
             self.last_error = None
             self._stamp = stamp
             return True
 
+    def commit(self) -> None:
+        """The candidate is in use now (the controller took it)."""
+        if self.candidate is not None:
+            self.model, self.candidate = self.candidate, None
+
     def refresh(self, path: str | Path) -> bool:
         """Load ``path`` if it changed since the last attempt (inode, size, mtime; an
-        atomic deploy replaces the inode). True when a new model was swapped in."""
+        atomic deploy replaces the inode). True when a new candidate loaded."""
         if _stamp(Path(path)) == self._stamp:
             return False
         return self.load(path)

@@ -29,6 +29,7 @@ import structlog
 
 from revnm.control import (
     ControlLoop,
+    Input,
     OverrunMonitor,
     OverrunPolicy,
     OverrunVerdict,
@@ -189,14 +190,17 @@ class DaemonService(asyncio.DatagramProtocol):
         """Hand the new model to the controller (if it runs one). Not real-time: the
         controller rebuilds its feature history; it runs between two ticks."""
         controller = self.control.controller
-        model = self.settings.model_slot.model
+        slot = self.settings.model_slot
+        model = slot.candidate
         if hasattr(controller, "set_model"):
             try:
                 controller.set_model(model)
             except ValueError as exc:
                 self.counters["model_rejected"] += 1
-                log.error("model does not fit the controller, previous kept", error=str(exc))
+                log.error("model does not fit the controller, previous kept",
+                          path=str(model.path), error=str(exc))  # fmt: skip
                 return
+        slot.commit()
         self.counters["model_deployed"] += 1
         self._log_model("model deployed")
 
@@ -264,7 +268,8 @@ class DaemonService(asyncio.DatagramProtocol):
         self.counters[f"sent.{mode}"] += 1
         if tick is not None:
             for tr in tick.transitions:
-                if tr.changed:
+                # a model fault keeps RUNNING; the loop reports it once per run of faults
+                if tr.changed or tr.input is Input.MODEL_FAULT:
                     self._log_transition(tr)
             output = tick.output
             if output is not None and (output.notes or "model_fault" in output.observations):
@@ -359,7 +364,8 @@ class DaemonService(asyncio.DatagramProtocol):
 
     @staticmethod
     def _log_transition(tr: Transition) -> None:
-        level = "warning" if tr.state in (State.FAULT, State.ESTOP, State.CAB_FAULT) else "info"
+        alarm = tr.state in (State.FAULT, State.ESTOP, State.CAB_FAULT)
+        level = "warning" if alarm or tr.input is Input.MODEL_FAULT else "info"
         getattr(log, level)(
             "supervisor",
             previous=str(tr.previous),

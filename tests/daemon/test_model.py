@@ -173,6 +173,8 @@ def test_slot_keeps_the_previous_model_on_a_bad_deploy(
     ex.deploy_bytes(model_file.read_bytes(), deployed)
     slot = ModelSlot(machine)
     assert slot.model is None and slot.refresh(deployed)
+    assert slot.model is None  # a candidate until the shell's controller took it
+    slot.commit()
     first = slot.model
     assert first is not None and not slot.refresh(deployed)  # unchanged: no reload
     # a broken deploy (another machine's model): refused, the first model stays in use
@@ -187,7 +189,8 @@ def test_slot_keeps_the_previous_model_on_a_bad_deploy(
     # a good new model swaps in
     newer = _export(machine, training_set, tmp_path / "new", seed=5)
     ex.deploy_bytes(newer.read_bytes(), deployed)
-    assert slot.refresh(deployed)
+    assert slot.refresh(deployed) and slot.model is first
+    slot.commit()
     assert slot.model is not first and slot.last_error is None
     h = np.zeros(slot.model.features["boom"])
     assert slot.model.inverse("boom", h, np.zeros(3))[0] != first.inverse("boom", h, np.zeros(3))[0]

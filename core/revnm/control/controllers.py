@@ -465,4 +465,6 @@ def _hybrid_from_config(
             limits=limits,
         )
     except hybrid.ModelMismatchError as exc:
-        raise sec.error("kind", f"the model does not fit the hybrid controller: {exc}") from None
+        source = getattr(model, "path", None)  # the daemon's model names its file
+        named = f"the model {source}" if source is not None else "the model"
+        raise sec.error("kind", f"{named} does not fit the hybrid controller: {exc}") from None

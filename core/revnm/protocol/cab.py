@@ -260,9 +260,7 @@ class CabLink:
         self._drive_u = self._neutral
         return [WatchdogTripped(self._last_applied_at)]
 
-    def _drive_refusal(
-        self, drive: CommandMessage, now: float
-    ) -> tuple[DropReason, str] | None:
+    def _drive_refusal(self, drive: CommandMessage, now: float) -> tuple[DropReason, str] | None:
         """Why a decoded drive must not be applied now, or None when it may (PROTOCOL.md,
         Freshness at the cab and Cab watchdog; the second live controller: see
         `receive_datagram`)."""
@@ -279,6 +277,12 @@ class CabLink:
             return reason, f"seq {drive.seq}"
         if (self._mode, _Input.DRIVE) not in _TRANSITIONS:
             return DropReason.AWAITING_HOLD, f"seq {drive.seq}"
+        return self._second_controller(drive, now)
+
+    def _second_controller(
+        self, drive: CommandMessage, now: float
+    ) -> tuple[DropReason, str] | None:
+        """A drive of another controller epoch while the one that drives is live."""
         driver = self._driver_epoch
         if driver not in (None, drive.epoch) and now < self._driver_heard_at + self.watchdog:
             return DropReason.FOREIGN_CONTROLLER, f"epoch {drive.epoch} while {driver} drives"
