@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import threading
@@ -83,6 +84,7 @@ class RevnmModel:
         self.path = path
         self.session = session
         self.meta = meta
+        self.file_sha256 = ""  #: of the file's bytes (set by load_model): tells deploys apart
         self.joints: tuple[str, ...] = tuple(meta["joints"])
         self.features = {j: len(meta["inputs"][j]) for j in self.joints}
         self._j: dict[str, _Joint] = {
@@ -271,6 +273,7 @@ def load_model(path: str | Path, machine: MachineDescription) -> RevnmModel:
     validate(path, meta, machine)
     _check_graph(path, session, meta)
     model = RevnmModel(path, session, meta)
+    model.file_sha256 = hashlib.sha256(data).hexdigest()
     try:
         model.warm_up()
     except Exception as exc:
@@ -336,6 +339,10 @@ class ModelSlot:
         """The candidate is in use now (the controller took it)."""
         if self.candidate is not None:
             self.model, self.candidate = self.candidate, None
+
+    def discard(self) -> None:
+        """The controller refused the candidate: forget it (the previous model stays)."""
+        self.candidate = None
 
     def refresh(self, path: str | Path) -> bool:
         """Load ``path`` if it changed since the last attempt (inode, size, mtime; an

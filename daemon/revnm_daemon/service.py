@@ -154,6 +154,7 @@ class DaemonService(asyncio.DatagramProtocol):
             event,
             path=str(slot.model.path),
             training_hash=slot.model.training_hash,
+            file_sha256=slot.model.file_sha256,
             created=meta.get("created"),
             form=slot.model.form,
         )
@@ -197,8 +198,9 @@ class DaemonService(asyncio.DatagramProtocol):
                 controller.set_model(model)
             except ValueError as exc:
                 self.counters["model_rejected"] += 1
+                slot.discard()
                 log.error("model does not fit the controller, previous kept",
-                          path=str(model.path), error=str(exc))  # fmt: skip
+                          path=str(model.path), reason=str(exc))  # fmt: skip
                 return
         slot.commit()
         self.counters["model_deployed"] += 1
