@@ -123,7 +123,7 @@ from revnm.protocol import (
     encode,
 )
 from revnm_hil.faults import MAX_FAULTS
-from revnm_tools import machine_faults
+from revnm_tools import machine_faults, model_faults
 from revnm_tools.campaign import (
     ARMING_STATES,
     GOAL_NEUTRAL_S,
@@ -1270,6 +1270,7 @@ SIZES = {  # (full, quick)
     "degradation": (len(DEGRADATION_LEVELS), 2),
     "soak": (SOAK_FULL_TICKS, 2_000),
     "faults": (len(machine_faults.CASES), len(machine_faults.QUICK_CASES)),
+    "model": (1, 1),  # one run of every case (model_faults: the size is not used)
 }
 ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
     "link_loss": link_loss,
@@ -1279,6 +1280,7 @@ ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
     "degradation": degradation,
     "soak": soak,
     "faults": machine_faults.machine_faults,
+    "model": model_faults.model_faults,
 }
 
 
