@@ -295,3 +295,20 @@ def test_config_needs_a_model_and_reads_the_gains() -> None:
         controller_from_config(dict(section, k1=0.4), MACHINE, model=ChainModel())
     with pytest.raises(ConfigError, match=r"gain_x"):
         controller_from_config(dict(section, gain_x=1), MACHINE, model=ChainModel())
+
+
+def test_preview_feeds_the_model_the_reference_ahead_and_leaves_the_pd_alone() -> None:
+    """preview > 0: the reference form's h is the reference `preview` s later (Taylor step);
+    the PD still answers the error to the reference now."""
+    model = ChainModel()
+    c = hybrid(model, kp=1.0, h_source="reference", preview=0.1)
+    for k in range(12):
+        ref = reference(k * T)
+        out = c.update(ref, measurement(k * T, ref.q), T)
+    ahead = reference(11 * T + 0.1)
+    np.testing.assert_allclose(model.calls[-1][0][0], ahead.q[0], atol=2e-6)  # 4th order
+    assert out.components["proportional"] == pytest.approx(np.zeros(2), abs=1e-12)
+    no_preview = controller_from_config({"kind": "hybrid"}, MACHINE, model=ChainModel())
+    assert no_preview.limits.preview == 0.0
+    with pytest.raises(ConfigError, match="preview"):
+        controller_from_config({"kind": "hybrid", "preview": 0.8}, MACHINE, model=ChainModel())

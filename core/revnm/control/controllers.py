@@ -356,6 +356,7 @@ HYBRID_LIMIT_KEYS = {
     "derivative_weight": {"ge": 0.0, "le": 1.0},
     "observer_bound": {"gt": 0.0},
     "observer_time": {"gt": 0.0},
+    "preview": {"ge": 0.0, "le": 0.5},
     "inversion_share": {"ge": 0.0, "le": 1.0},
     "smoothing_time": {"ge": 0.0, "le": 5.0},
 }

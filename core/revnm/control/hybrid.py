@@ -205,7 +205,9 @@ class HybridLimits:
     observer_bound: rad; observer_time: s; h_source: ``reference`` (eq 21 evaluated on the
     reference: feedforward, the default) or ``state`` (on the measured state);
     inversion_share: 0..1, the share of u_inv in the command; smoothing_time: s, a first-order
-    low-pass on u_inv (0: none).
+    low-pass on u_inv (0: none); preview: s, how far ahead of the clock the reference form
+    evaluates the reference (a Taylor step on q, qd, qdd, qddd): the command acts only after
+    the spool lag and the low-pass (0: none; the state form ignores it).
     """
 
     input_margin: float = 0.05
@@ -219,6 +221,7 @@ class HybridLimits:
     h_source: str = "reference"
     inversion_share: float = 1.0
     smoothing_time: float = 0.0
+    preview: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.input_margin <= self.reject_margin:
@@ -233,6 +236,8 @@ class HybridLimits:
             raise ValueError("h_source must be 'state' or 'reference'")
         if not 0.0 <= self.inversion_share <= 1.0 or self.smoothing_time < 0.0:
             raise ValueError("need 0 <= inversion_share <= 1 and smoothing_time >= 0")
+        if not 0.0 <= self.preview <= 0.5:
+            raise ValueError("need 0 <= preview <= 0.5 s")
 
 
 class HybridController(DeadZoneCompensatedPD):
@@ -428,6 +433,8 @@ class HybridController(DeadZoneCompensatedPD):
         lim = self.limits
         self.history.push(m)
         on_reference = lim.h_source == "reference"
+        if on_reference and lim.preview > 0.0:
+            ref = _ahead(ref, lim.preview)
         if on_reference:  # the model along the reference: x1 = q_ref, the rest as measured
             self.ref_history.push(
                 Measurement(
@@ -480,3 +487,10 @@ class HybridController(DeadZoneCompensatedPD):
             u = self._u_inv + a * (u - self._u_inv)
         self._u_inv = u
         return lim.inversion_share * u, None
+
+
+def _ahead(ref: Reference, dt: float) -> Reference:
+    """The reference `dt` s later, by a third-order Taylor step (jerk held). Real-time path."""
+    q = ref.q + dt * (ref.qd + dt / 2 * (ref.qdd + dt / 3 * ref.qddd))
+    qd = ref.qd + dt * (ref.qdd + dt / 2 * ref.qddd)
+    return Reference(q, qd, ref.qdd + dt * ref.qddd, ref.qddd, ref.p, ref.pd)
