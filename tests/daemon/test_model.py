@@ -190,6 +190,10 @@ def test_slot_keeps_the_previous_model_on_a_bad_deploy(
     newer = _export(machine, training_set, tmp_path / "new", seed=5)
     ex.deploy_bytes(newer.read_bytes(), deployed)
     assert slot.refresh(deployed) and slot.model is first
+    candidate = slot.candidate
+    slot.discard()  # the controller refused it: the slot forgets it, the first stays
+    assert slot.candidate is None and slot.model is first
+    slot.candidate = candidate  # as loaded again
     slot.commit()
     assert slot.model is not first and slot.last_error is None
     h = np.zeros(slot.model.features["boom"])
