@@ -506,6 +506,19 @@ def _refusal_named(kind: str, log: dict[str, Any], target: Path) -> bool:
     return log.get("path") == str(target) and START_FILES[kind] in str(log.get("reason", ""))
 
 
+def _model_in_use(name: str, window: dict[str, int]) -> Check:
+    """A telemetry window on a good model: no faulted row, the inversion term at work on
+    every row but the feature history's filling."""
+    return check(
+        name,
+        f"no fault, inversion term != 0 on all rows but {HISTORY_TICKS}",
+        window,
+        window["rows"] > HISTORY_TICKS
+        and window["fault"] == 0
+        and window["inversion"] >= window["rows"] - HISTORY_TICKS,
+    )
+
+
 async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], list[int]]:
     deployed = out / "models" / SHIPPED_MODEL.name
     _export().deploy_bytes(SHIPPED_MODEL.read_bytes(), deployed)
@@ -614,14 +627,7 @@ async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], l
             {k: d["mid_motion"] for k, d in deploys.items()},
             all(d["mid_motion"] for d in deploys.values()),
         ),
-        check(
-            "deploy: the old model kept working after the refused files",
-            f"no fault, inversion term != 0 on all rows but {HISTORY_TICKS}",
-            kept,
-            kept["rows"] > HISTORY_TICKS
-            and kept["fault"] == 0
-            and kept["inversion"] >= kept["rows"] - HISTORY_TICKS,
-        ),
+        _model_in_use("deploy: the old model kept working after the refused files", kept),
         check(
             "deploy: partial NaN model accepted, PD alone exactly on its faulted rows",
             f"0 < faulted < rows; inversion 0 on faulted rows, != 0 on others but {HISTORY_TICKS}",
@@ -631,14 +637,7 @@ async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], l
             and on_partial["model_without_inversion"] <= HISTORY_TICKS,
         ),
         _fault_lines_check("deploy", lines, result["fault_runs"]),
-        check(
-            "deploy: the good redeploy brought the model back",
-            f"no fault, inversion term != 0 on all rows but {HISTORY_TICKS}",
-            on_good,
-            on_good["rows"] > HISTORY_TICKS
-            and on_good["fault"] == 0
-            and on_good["inversion"] >= on_good["rows"] - HISTORY_TICKS,
-        ),
+        _model_in_use("deploy: the good redeploy brought the model back", on_good),
         check(
             "deploy: run reached done without leaving RUNNING",
             "running -> done",
