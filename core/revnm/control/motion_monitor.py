@@ -19,7 +19,7 @@ hard stall      the same with the applied command at least ``hard_command`` (|u|
 ==============  ======================================================================  ======
 
 Why these values (``tools/evaluate.py`` runs of PD, PD with compensation and the hybrid on
-four paths, clean and with 5 % loss, 24 runs): the largest joint error while following was
+four paths, clean and with 5 % loss, 24 runs; measured with ``revnm-monitor-margins``): the largest joint error while following was
 0.054 rad (a third of ``max_error``); the longest stall while following 1.55 s (the boom, PD
 with compensation on the line path: held just beyond its dead zone against gravity at almost
 no speed), but with |u| >= 0.4 never longer than 0.20 s (valve lag and a direction change):
@@ -84,12 +84,23 @@ class MotionLimits:
 
 
 class MotionMonitor:
-    """See the module docstring. `joints`: names, for the fault's message."""
+    """See the module docstring. `joints`: names, for the fault's message.
+
+    ``peaks``: per joint, the largest |q_ref - q| (rad) and the longest stall and hard stall
+    (s, as compared with the limits) seen since construction or :meth:`clear_peaks`, not
+    forgotten by :meth:`reset`: how close normal runs come to the limits
+    (:mod:`revnm_tools.monitor_margins`).
+    """
 
     def __init__(self, joints: Sequence[str], limits: MotionLimits | None = None) -> None:
         self.joints = tuple(joints)
         self.limits = limits or MotionLimits()
         self.reset()
+        self.clear_peaks()
+
+    def clear_peaks(self) -> None:
+        n = len(self.joints)
+        self.peaks = {"error": np.zeros(n), "stall": np.zeros(n), "hard_stall": np.zeros(n)}
 
     def reset(self) -> None:
         """Forget the history (on entering RUNNING: a new start or a resume)."""
@@ -110,6 +121,10 @@ class MotionMonitor:
         error_for = _run_length(self._error_since, large, t)
         stall_for = _run_length(self._stall_since, stalled, t)
         hard_for = _run_length(self._hard_since, hard, t)
+        peaks = self.peaks
+        np.fmax(peaks["error"], np.abs(lead), out=peaks["error"])
+        np.fmax(peaks["stall"], stall_for, out=peaks["stall"])  # fmax: NaN (inactive) ignored
+        np.fmax(peaks["hard_stall"], hard_for, out=peaks["hard_stall"])
         if np.any(error_for >= lim.error_time):  # NaN (inactive) compares False
             j = int(np.nanargmax(error_for))
             return MotionFault(
