@@ -114,6 +114,17 @@ def test_parameter_boxes_contain_the_shipped_gains() -> None:
             assert tuned == pytest.approx(shipped, rel=1e-5)
 
 
+def test_a_warm_start_begins_at_the_tuned_file_and_fills_what_it_lacks(tmp_path: Path) -> None:
+    assert tuning.starting_point("hybrid", "shipped") == tuning.BASES["hybrid"]
+    tuned = dict(tuning.BASES["hybrid"], kp={"boom": 31.0, "arm": 12.0})
+    del tuned["preview"]  # a file from before the parameter existed
+    (tmp_path / "hybrid.yaml").write_text(yaml.safe_dump({"controller": tuned}))
+    start = tuning.starting_point("hybrid", "tuned", tmp_path)
+    assert start["kp"] == {"boom": 31.0, "arm": 12.0} and start["preview"] == 0.0
+    with pytest.raises(tuning.BenchError, match="no tuned pd configuration"):
+        tuning.starting_point("pd", "tuned", tmp_path)
+
+
 def test_end_to_end_short_line_with_pd(tmp_path: Path) -> None:
     """Real processes: a 4 s line with the shipped PD gains; report files and sane numbers."""
     controller = tmp_path / "pd.yaml"

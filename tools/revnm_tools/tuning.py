@@ -2,8 +2,10 @@
 
 Search (identical for every controller; only the parameter box differs, see :data:`BOXES`):
 
-1. evaluation 1: the controller's starting point (:data:`BASES`: the shipped gains for the
-   two PD baselines), so tuning never ends worse than what was there;
+1. evaluation 1: the controller's starting point, so tuning never ends worse than what was
+   there: ``--start shipped`` (:data:`BASES`: the shipped gains for the two PD baselines, the
+   hybrid's defaults) or ``--start tuned`` (each controller's current tuned configuration, a
+   parameter it lacks from :data:`BASES`: a warm start, for all controllers alike);
 2. evaluations 2-33: 32 scrambled Sobol points (``scipy.stats.qmc.Sobol``, seeded) over the
    box, mapped per parameter linearly or log-uniformly (gains: log scale);
 3. the rest of the budget: coordinate refinement around the best point in the unit cube: for
@@ -24,7 +26,8 @@ Writes ``daemon/revnm_daemon/configs/tuned/<controller>.yaml`` (the best control
 with a header naming the search, budget, seed, objective and date) and
 ``<controller>.json`` (every evaluation). ``revnm_tools.evaluation`` reads these files.
 
-Usage: tools/tune_gains.py pd [--budget 60] [--seed 0] [--jobs 1] [--out-dir DIR]
+Usage: tools/tune_gains.py pd [--budget 60] [--seed 0] [--start shipped|tuned] [--jobs 1]
+[--out-dir DIR]
 """
 
 from __future__ import annotations
@@ -90,9 +93,10 @@ class Param:
 # command u spans [-1, 1]); scale: share of the dead zone compensated, 0 (none) to 1 (all, the
 # controller's own bound); k1..k3 (hybrid backstepping, 1/s, > 0.5 by the controller's check):
 # one value for both joints (the same per-joint freedom would triple the hybrid's dimension);
-# the hybrid's smoothing_time (s, low-pass on the inversion) and inversion_share (0..1) are
-# one number each. The hybrid has 11 parameters against 6 and 4 with the same budget: the
-# search is, if anything, harder on it.
+# the hybrid's smoothing_time (s, low-pass on the inversion), inversion_share (0..1) and
+# preview (s, how far ahead the feedforward reads the reference) are one number each. The
+# hybrid has 12 parameters against 6 and 4 with the same budget: the search is, if anything,
+# harder on it.
 _PD = [
     Param("kp.boom", 4.0, 100.0),
     Param("kp.arm", 3.0, 75.0),
@@ -106,7 +110,8 @@ BOXES: dict[str, list[Param]] = {
     "hybrid": _PD
     + _SCALE
     + [Param(f"k{i}.*", 0.6, 5.0) for i in (1, 2, 3)]
-    + [Param("smoothing_time", 0.0, 0.4, log=False), Param("inversion_share", 0.0, 1.0, log=False)],
+    + [Param("smoothing_time", 0.0, 0.4, log=False), Param("inversion_share", 0.0, 1.0, log=False)]
+    + [Param("preview", 0.0, 0.2, log=False)],
 }
 """Search box per controller kind (see the comment above)."""
 
@@ -124,6 +129,7 @@ def _bases() -> dict[str, dict[str, Any]]:
         kind="hybrid",
         smoothing_time=0.1,
         inversion_share=1.0,
+        preview=0.0,
         **{f"k{i}": {"boom": 0.7, "arm": 0.7} for i in (1, 2, 3)},
     )
     return {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
@@ -131,7 +137,22 @@ def _bases() -> dict[str, dict[str, Any]]:
 
 BASES: dict[str, dict[str, Any]] = _bases()
 """Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 0.7 /s
-(the controller's default), smoothing 0.1 s, the whole inversion."""
+(the controller's default), smoothing 0.1 s, the whole inversion, no preview."""
+
+
+def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:
+    """Evaluation 1's controller section: :data:`BASES` (``shipped``) or the tuned file in
+    ``out_dir`` over it (``tuned``; a key the file lacks keeps its BASES value)."""
+    if start == "shipped":
+        return BASES[kind]
+    path = out_dir / f"{kind}.yaml"
+    try:
+        tuned = yaml.safe_load(path.read_text())["controller"]
+    except (OSError, KeyError, TypeError) as exc:
+        raise BenchError(f"--start tuned: no tuned {kind} configuration in {path}: {exc}") from None
+    return {**BASES[kind], **tuned}
+
+
 JOINTS = ("boom", "arm")
 
 
@@ -280,7 +301,13 @@ def make_objective(
 
 
 def _header(
-    kind: str, budget: int, seed: int, best: dict[str, Any], wall: float, repeats: int = 1
+    kind: str,
+    budget: int,
+    seed: int,
+    best: dict[str, Any],
+    wall: float,
+    repeats: int = 1,
+    start: str = "shipped",
 ) -> str:
     box = ", ".join(
         f"{p.key} [{p.low:g}, {p.high:g}]{' log' if p.log else ''}" for p in BOXES[kind]
@@ -288,8 +315,10 @@ def _header(
     return (
         f"# Tuned {kind} controller (revnm_tools.tuning; rerun: tools/tune_gains.py {kind} "
         f"--budget {budget} --seed {seed}"
-        f"{f' --repeats {repeats}' if repeats > 1 else ''}).\n"
-        f"# Search: the starting point, {SOBOL_POINTS} scrambled Sobol points (seed {seed}), "
+        f"{f' --repeats {repeats}' if repeats > 1 else ''}"
+        f"{' --start tuned' if start == 'tuned' else ''}).\n"
+        f"# Search: the starting point ({start}), {SOBOL_POINTS} scrambled Sobol points "
+        f"(seed {seed}), "
         f"then coordinate refinement (step {FIRST_STEP:g}, halving); the same for every "
         "controller.\n"
         f"# Budget: {budget} closed-loop evaluations. Box: {box}.\n"
@@ -312,13 +341,16 @@ def tune(
     out_dir: Path = TUNED_DIR,
     work: Path | None = None,
     daemon: Mapping[str, Any] | None = None,
+    start: str = "shipped",
 ) -> dict[str, Any]:
-    """Tune ``kind``; writes ``<out_dir>/<kind>.yaml`` and ``.json``; returns the best entry."""
+    """Tune ``kind`` from ``start`` (:func:`starting_point`); writes ``<out_dir>/<kind>.yaml``
+    and ``.json``; returns the best entry."""
     params = BOXES[kind]
     work = work or Path(tempfile.mkdtemp(prefix=f"revnm-tune-{kind}-"))
     daemon = dict(daemon or {})
     started = time.monotonic()
-    base = unit_point(params, BASES[kind]) if kind in BASES else None
+    start_point = starting_point(kind, start, out_dir)
+    base = unit_point(params, start_point)
     loop = asyncio.new_event_loop()
     try:
         objective = make_objective(kind, params, work, jobs, daemon, loop, repeats)
@@ -343,9 +375,12 @@ def tune(
             "budget": budget,
             "seed": seed,
             "repeats": repeats,
+            "start": start,
         },
     }
-    text = _header(kind, budget, seed, best, wall, repeats) + yaml.safe_dump(body, sort_keys=False)
+    text = _header(kind, budget, seed, best, wall, repeats, start) + yaml.safe_dump(
+        body, sort_keys=False
+    )
     (out_dir / f"{kind}.yaml").write_text(text)
     record = {
         "kind": kind,
@@ -358,7 +393,8 @@ def tune(
         "nominal network, HIL seed 0",
         "objective_paths": list(OBJECTIVE_PATHS),
         "box": [vars(p) for p in params],
-        "base": BASES.get(kind),
+        "start": start,
+        "base": start_point,
         "wall_s": round(wall, 1),
         "best": best,
         "evaluations": log,
@@ -378,6 +414,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--repeats", type=int, default=1, help="runs per path (HIL seeds 0..N-1), averaged"
     )
+    parser.add_argument(
+        "--start", choices=("shipped", "tuned"), default="shipped",
+        help="evaluation 1: the shipped gains, or each controller's tuned file (warm start)",
+    )  # fmt: skip
     parser.add_argument("--out-dir", type=Path, default=TUNED_DIR)
     parser.add_argument("--work", type=Path, default=None, help="folder for the runs")
     parser.add_argument(
@@ -389,7 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tuning {kind}: budget {args.budget}, seed {args.seed}", flush=True)
         work = args.work / kind if args.work else None
         best = tune(kind, budget=args.budget, seed=args.seed, jobs=args.jobs, repeats=args.repeats,
-                    out_dir=args.out_dir, work=work, daemon=daemon)  # fmt: skip
+                    out_dir=args.out_dir, work=work, daemon=daemon, start=args.start)  # fmt: skip
         print(f"{kind}: best {best['score'] * 100:.2f} cm -> {args.out_dir / (kind + '.yaml')}")
         print(f"  {best['controller']}")
     return 0
