@@ -287,6 +287,7 @@ def markdown_cases(cases: dict[str, Any]) -> list[str]:
     ]
     for name, c in cases.items():
         by = f"{c['input']} ({c['detail']})" if c.get("detail") else str(c["input"])
+        by = by.replace("|", "\\|")  # "|u|" in a detail would end the cell
         dev = ", ".join(f"{j} {v:.3f}" for j, v in c["deviation_before_neutral_rad"].items())
         moved = ", ".join(f"{j} {v:.3f}" for j, v in c["moved_while_neutral_rad"].items())
         lines.append(
