@@ -1,8 +1,8 @@
-# Tuned hybrid controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid --budget 60 --seed 0).
-# Search: the starting point, 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 60 closed-loop evaluations. Box: kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1].
+# Tuned hybrid controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid --budget 60 --seed 0 --start tuned).
+# Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
+# Budget: 60 closed-loop evaluations. Box: kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2].
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 53, mean path 1.75 cm, mean trajectory 2.96 cm. Date: 2026-12-14; wall time 4.5 min. Log: hybrid.json
+# Best: evaluation 54, mean path 1.27 cm, mean trajectory 2.73 cm. Date: 2026-12-15; wall time 6.0 min. Log: hybrid.json
 name: hybrid
 controller:
   kind: hybrid
@@ -13,25 +13,27 @@ controller:
     boom: 0.2
     arm: 0.177828
   scale:
-    boom: 0.875
+    boom: 0.75
     arm: 0.375
   k1:
     boom: 0.6
     arm: 0.6
   k2:
-    boom: 0.7
-    arm: 0.7
+    boom: 0.912432
+    arm: 0.912432
   k3:
     boom: 0.912432
     arm: 0.912432
-  smoothing_time: 0.1
-  inversion_share: 0.875
+  smoothing_time: 0.05
+  inversion_share: 0.75
+  preview: 0.0
 daemon: {}
 tuning:
-  objective_m: 0.04709
-  path_m: 0.01747
-  trajectory_m: 0.02963
-  evaluation: 53
+  objective_m: 0.03998
+  path_m: 0.01272
+  trajectory_m: 0.02726
+  evaluation: 54
   budget: 60
   seed: 0
   repeats: 1
+  start: tuned

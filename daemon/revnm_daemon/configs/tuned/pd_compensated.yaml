@@ -1,25 +1,27 @@
-# Tuned pd_compensated controller (revnm_tools.tuning; rerun: tools/tune_gains.py pd_compensated --budget 60 --seed 0).
-# Search: the starting point, 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
+# Tuned pd_compensated controller (revnm_tools.tuning; rerun: tools/tune_gains.py pd_compensated --budget 60 --seed 0 --start tuned).
+# Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
 # Budget: 60 closed-loop evaluations. Box: kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1].
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 58, mean path 2.04 cm, mean trajectory 7.64 cm. Date: 2026-12-14; wall time 3.9 min. Log: pd_compensated.json
+# Best: evaluation 49, mean path 1.38 cm, mean trajectory 8.34 cm. Date: 2026-12-15; wall time 5.0 min. Log: pd_compensated.json
 name: pd_compensated
 controller:
   kind: pd_compensated
   kp:
     boom: 24.456891
-    arm: 15.0
+    arm: 10.031105
   kd:
     boom: 0.112468
-    arm: 0.074989
+    arm: 0.133351
   scale:
     boom: 1.0
-    arm: 0.5
+    arm: 0.625
 daemon: {}
 tuning:
-  objective_m: 0.09676
-  path_m: 0.02037
-  trajectory_m: 0.07639
-  evaluation: 58
+  objective_m: 0.09713
+  path_m: 0.01377
+  trajectory_m: 0.08336
+  evaluation: 49
   budget: 60
   seed: 0
+  repeats: 1
+  start: tuned
