@@ -19,15 +19,15 @@ hard stall      the same with the applied command at least ``hard_command`` (|u|
 ==============  ======================================================================  ======
 
 Why these values (``tools/evaluate.py`` runs of PD, PD with compensation and the hybrid on
-four paths, clean and with 5 % loss, 24 runs; measured with ``revnm-monitor-margins``): the largest joint error while following was
-0.054 rad (a third of ``max_error``); the longest stall while following 1.55 s (the boom, PD
-with compensation on the line path: held just beyond its dead zone against gravity at almost
-no speed), but with |u| >= 0.4 never longer than 0.20 s (valve lag and a direction change):
-a valve opened that far moves its joint unless something is broken. A stuck angle sensor
-shows as a hard stall (the controller opens the valve fully while the reading stands still;
-the tracking error can stay small where the reference turns); a failed pump as a tracking
-error. What the monitor cannot see: a sensor that is wrong but moves plausibly (an offset),
-which the controller tracks as truth.
+four paths, clean and with 5 % loss, 24 runs; measured with ``revnm-monitor-margins``): the
+largest joint error while following was 0.054 rad (a third of ``max_error``); the longest
+stall while following 1.55 s (the boom, PD with compensation on the line path: held just
+beyond its dead zone against gravity at almost no speed), but with |u| >= 0.4 never longer
+than 0.20 s (valve lag and a direction change): a valve opened that far moves its joint
+unless something is broken. A stuck angle sensor shows as a hard stall (the controller opens
+the valve fully while the reading stands still; the tracking error can stay small where the
+reference turns); a failed pump as a tracking error. What the monitor cannot see: a sensor
+that is wrong but moves plausibly (an offset), which the controller tracks as truth.
 
 Real-time path: :meth:`MotionMonitor.update` (a few vector comparisons; the message string is
 built only when a check fails).
