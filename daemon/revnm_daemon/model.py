@@ -292,9 +292,8 @@ def _check_finite(path: Path, model: RevnmModel) -> None:
         dx = [np.add(norm[f"{j}.dx"]["min"], norm[f"{j}.dx"]["max"]) / 2 for j in model.joints]
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(path, f"metadata normalisation malformed: {exc!r}") from None
-    t, s = model.terms_all(h)
-    inverse = [u for u, _, _ in model.inverse_all(h, dx)]
-    if not (np.isfinite(t).all() and np.isfinite(s).all() and np.isfinite(inverse).all()):
+    outputs = [np.hstack(out) for out in model.inverse_all(h, dx)]  # u, T (3), S per joint
+    if not np.isfinite(outputs).all():
         raise ModelError(path, "outputs are not finite at the middle of the trained range")
 
 

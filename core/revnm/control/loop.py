@@ -324,14 +324,13 @@ class ControlLoop:
         assert self.plan is not None  # made on entering RUNNING
         lead = self.plan.sample(self.clock.tau).q - m.q  # where the reference stands now
         start = self.start_logic.update(m.t, m.u_applied, m.qd, lead)
-        if start.timed_out:
-            transitions.append(sup.handle(StartTimeout(start.time_in_phase)))
-            self._after(transitions[-1])
-            self.clock.update(m.t)
-            return self._result(m, transitions, issues, start=start)
-        motion_fault = self.motion_monitor.update(m.t, lead, start, m.u_applied)
-        if motion_fault is not None:
-            transitions.append(sup.handle(motion_fault))
+        stopped = (
+            StartTimeout(start.time_in_phase)
+            if start.timed_out
+            else self.motion_monitor.update(m.t, lead, start, m.u_applied)
+        )
+        if stopped is not None:  # the machine does not move as commanded: a latched fault
+            transitions.append(sup.handle(stopped))
             self._after(transitions[-1])
             self.clock.update(m.t)
             return self._result(m, transitions, issues, start=start)

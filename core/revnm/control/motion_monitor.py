@@ -115,14 +115,15 @@ class MotionMonitor:
         """One RUNNING tick at sample time t (s): the reference's lead q_ref - q (rad), the
         start logic's status of this tick and the cab's applied command. Real-time path."""
         lim = self.limits
-        large = np.abs(np.asarray(lead, dtype=float)) > lim.max_error
+        error = np.abs(np.asarray(lead, dtype=float))
+        large = error > lim.max_error
         stalled = start.waiting & (start.phase is StartPhase.FOLLOWING)
         hard = stalled & (np.abs(np.asarray(u_applied, dtype=float)) >= lim.hard_command)
         error_for = _run_length(self._error_since, large, t)
         stall_for = _run_length(self._stall_since, stalled, t)
         hard_for = _run_length(self._hard_since, hard, t)
         peaks = self.peaks
-        np.fmax(peaks["error"], np.abs(lead), out=peaks["error"])
+        np.fmax(peaks["error"], error, out=peaks["error"])
         np.fmax(peaks["stall"], stall_for, out=peaks["stall"])  # fmax: NaN (inactive) ignored
         np.fmax(peaks["hard_stall"], hard_for, out=peaks["hard_stall"])
         if np.any(error_for >= lim.error_time):  # NaN (inactive) compares False
