@@ -39,10 +39,27 @@ __all__ = [
     "ServiceProcess",
     "drive_when_armed",
     "hold_always",
+    "log_events",
+    "parse_log_line",
 ]
 
 Policy = Callable[[StateMessage, bool], tuple[str, Mapping[str, float] | None]]
 """(accepted state, armed) -> (mode, u): what the scripted controller answers."""
+
+
+def parse_log_line(text: str) -> dict[str, Any] | None:
+    """One structlog JSON line of a process's stderr as a dict, None for any other text."""
+    try:
+        line = json.loads(text)
+    except ValueError:
+        return None
+    return line if isinstance(line, dict) else None
+
+
+def log_events(text: str, name: str) -> list[dict[str, Any]]:
+    """The JSON log lines of event `name` in saved stderr text (``stderr_text()``)."""
+    lines = (parse_log_line(t) for t in text.splitlines())
+    return [line for line in lines if line is not None and line.get("event") == name]
 
 
 def hold_always(state: StateMessage, armed: bool) -> tuple[str, Mapping[str, float] | None]:
@@ -238,12 +255,8 @@ class ServiceProcess:
         # Always drained: a full pipe would block the HIL's logging and so its ticks.
         async for raw in self.proc.stderr:
             text = raw.decode(errors="replace").rstrip("\n")
-            try:
-                line = json.loads(text)
-            except ValueError:
-                self.other_stderr.append(text)
-                continue
-            if not isinstance(line, dict):
+            line = parse_log_line(text)
+            if line is None:
                 self.other_stderr.append(text)
                 continue
             self.logs.append(line)

@@ -80,7 +80,7 @@ from onnx import helper, numpy_helper
 
 from revnm.machine import load_machine
 from revnm_daemon.config import SHIPPED_MODELS
-from revnm_hil.harness import DaemonProcess
+from revnm_hil.harness import DaemonProcess, log_events
 from revnm_tools.campaign import Check, check, clean_exit, wait_sim_time
 from revnm_tools.closed_loop import ClosedLoopSession, read_telemetry
 from revnm_tools.evaluation import (
@@ -231,21 +231,8 @@ def _hybrid() -> ControllerSpec:
     return load_controller("hybrid")
 
 
-def _events(log_text: str, name: str) -> list[dict[str, Any]]:
-    """The JSON log lines of one event name in a process's stderr (as saved by run_one)."""
-    lines = []
-    for text in log_text.splitlines():
-        try:
-            line = json.loads(text)
-        except ValueError:
-            continue
-        if isinstance(line, dict) and line.get("event") == name:
-            lines.append(line)
-    return lines
-
-
 def _counters(log_text: str) -> dict[str, int]:
-    stopped = _events(log_text, "stopped")
+    stopped = log_events(log_text, "stopped")
     return dict(stopped[-1].get("counters", {})) if stopped else {}
 
 
@@ -257,8 +244,8 @@ def _runs(flags: np.ndarray) -> int:
 def _fault_lines(log_text: str) -> dict[str, Any]:
     """What the daemon logged about model faults: the controller's "PD alone" warnings, the
     supervisor's "PD takes over" lines (and their levels), the controller's other notes."""
-    notes = [e.get("note", "") for e in _events(log_text, "controller")]
-    takes_over = [e for e in _events(log_text, "supervisor") if e.get("reason") == PD_TAKES_OVER]
+    notes = [e.get("note", "") for e in log_events(log_text, "controller")]
+    takes_over = [e for e in log_events(log_text, "supervisor") if e.get("reason") == PD_TAKES_OVER]
     return {
         "pd_alone_notes": sum(n == PD_ALONE for n in notes),
         "supervisor_pd_takes_over": len(takes_over),
@@ -298,7 +285,7 @@ async def _closed_loop_run(name: str, spec: ControllerSpec, out: Path, seed: int
         "path_m": result.metrics.get("path"),
         "trajectory_m": result.metrics.get("trajectory"),
         "counters": _counters(log_text),
-        "model_loaded": [e.get("path") for e in _events(log_text, "model loaded")],
+        "model_loaded": [e.get("path") for e in log_events(log_text, "model loaded")],
     }
     tel_file = result.folder / "telemetry-0.csv"
     if spec.kind != "hybrid" or not tel_file.is_file():
@@ -550,7 +537,7 @@ async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], l
     # state changes only: a model fault is logged RUNNING -> RUNNING
     states = [
         e.get("state")
-        for e in _events(log_text, "supervisor")
+        for e in log_events(log_text, "supervisor")
         if e.get("previous") != e.get("state")
     ]
     counters = _counters(log_text)
@@ -609,10 +596,7 @@ async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], l
         check(
             "deploy: each refusal names the file and the reason",
             "path the deployed file; reason (loader) or error (controller) says why",
-            {
-                k: [log.get("path"), log.get("reason")]
-                for k, log in refusals.items()
-            },
+            {k: [log.get("path"), log.get("reason")] for k, log in refusals.items()},
             all(_refusal_named(k, log, deployed) for k, log in refusals.items()),
         ),
         check(
