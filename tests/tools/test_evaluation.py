@@ -16,45 +16,6 @@ from revnm_tools import evaluation as ev
 from revnm_tools import tuning
 
 
-def _circle(n: int, center=(0.0, 0.0), radius=1.0, phase=0.0) -> np.ndarray:
-    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False) + phase
-    return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)], -1)
-
-
-def test_offset_circle_path_and_trajectory() -> None:
-    """A circle of the same radius shifted by d: trajectory error d everywhere; path error
-    |d cos(angle)| to first order (the nearest point), whose RMS is d / sqrt(2)."""
-    d = 0.01
-    ref = _circle(2000)
-    p = ref + np.array([d, 0.0])
-    closed = np.vstack([ref, ref[:1]])
-    assert ev.rmse_trajectory(p, ref) == pytest.approx(d, rel=1e-9)
-    assert ev.rmse_path(p, closed) == pytest.approx(d / math.sqrt(2), rel=1e-3)
-
-
-def test_concentric_circle_path_error_is_radial() -> None:
-    ref = _circle(4000)
-    p = _circle(300, radius=1.05, phase=0.001)
-    assert ev.rmse_path(p, np.vstack([ref, ref[:1]])) == pytest.approx(0.05, abs=1e-5)
-
-
-def test_time_shifted_reference() -> None:
-    """On the path but late by dt: path error ~0, trajectory error the chord 2 r sin(w dt / 2)."""
-    w, dt, t = 0.2 * np.pi, 0.5, np.linspace(0, 10, 400)
-    ref = np.stack([np.cos(w * t), np.sin(w * t)], -1)
-    p = np.stack([np.cos(w * (t - dt)), np.sin(w * (t - dt))], -1)
-    dense = _circle(20000)
-    assert ev.rmse_path(p, np.vstack([dense, dense[:1]])) < 1e-6
-    assert ev.rmse_trajectory(p, ref) == pytest.approx(2 * math.sin(w * dt / 2), rel=1e-9)
-
-
-def test_polyline_distance_uses_segments_not_vertices() -> None:
-    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
-    pts = np.array([[5.0, 0.3], [-1.0, 0.0], [12.0, 2.5], [11.0, 7.0], [10.0, 0.0]])
-    expected = [0.3, 1.0, 2.0, math.hypot(1.0, 2.0), 0.0]
-    np.testing.assert_allclose(ev.polyline_distance(pts, line), expected, atol=1e-12)
-
-
 def test_motion_start_ignores_noise_and_finds_the_first_move() -> None:
     rng = np.random.default_rng(1)
     quantum = ev.ANGLE_QUANTUM
@@ -131,15 +92,22 @@ def test_end_to_end_short_line_with_pd(tmp_path: Path) -> None:
     controller.write_text(yaml.safe_dump({"name": "pd", "controller": tuning.BASES["pd"]}))
     ev.PATHS["short_line"] = {"kind": "line", "start": [7.6, -1.6], "end": [6.4, -2.6],
                               "duration": 4.0}  # fmt: skip
+    out = tmp_path / "out"
+    reports = []
     try:
-        out = tmp_path / "out"
-        code = ev.main(["--controllers", str(controller), "--paths", "short_line",
-                        "--out", str(out)])  # fmt: skip
+        for _ in range(2):  # the second into the same folder, as a user reruns the demo
+            code = ev.main(["--controllers", str(controller), "--paths", "short_line",
+                            "--out", str(out)])  # fmt: skip
+            assert code == 0
+            reports.append(json.loads((out / "report.json").read_text()))
     finally:
         del ev.PATHS["short_line"]
-    assert code == 0
-    report = json.loads((out / "report.json").read_text())
-    (run,) = report["runs"]
+    # the daemon appends to an existing telemetry file: the first run's rows must not be
+    # read as part of the second (they were: a "hold" and twice the rows)
+    (first,), (run,) = (r["runs"] for r in reports)
+    assert abs(run["metrics"]["rows"] - first["metrics"]["rows"]) <= 2, (first, run)
+    assert run["metrics"]["holds"] == 0, run
+    assert run["metrics"]["path"] == pytest.approx(first["metrics"]["path"], rel=0.1), (first, run)
     assert run["ok"] and run["final_state"] == "done"
     m = run["metrics"]
     assert 0.0 < m["path"] <= m["trajectory"] < 0.5  # m; the nearest point is never farther
@@ -147,3 +115,4 @@ def test_end_to_end_short_line_with_pd(tmp_path: Path) -> None:
     assert "short_line" in (out / "table.md").read_text()
     for fig in ("joints", "cartesian", "input"):
         assert (out / f"{fig}-short_line.png").stat().st_size > 1000
+

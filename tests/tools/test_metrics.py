@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,7 @@ from revnm_tools.metrics import (
     default_min_change,
     eta_samples,
     plot_eta_histograms,
+    polyline_distance,
     prediction_accuracy,
     rmse_path,
     rmse_trajectory,
@@ -77,3 +80,42 @@ def test_histogram_png(tmp_path) -> None:
     r = prediction_accuracy(dx * 1.05, dx)
     plot_eta_histograms({"boom": r, "arm": r}, str(tmp_path / "eta.png"))
     assert (tmp_path / "eta.png").stat().st_size > 1000
+
+
+def _circle(n: int, center=(0.0, 0.0), radius=1.0, phase=0.0) -> np.ndarray:
+    a = np.linspace(0.0, 2 * np.pi, n, endpoint=False) + phase
+    return np.stack([center[0] + radius * np.cos(a), center[1] + radius * np.sin(a)], -1)
+
+
+def test_offset_circle_path_and_trajectory() -> None:
+    """A circle of the same radius shifted by d: trajectory error d everywhere; path error
+    |d cos(angle)| to first order (the nearest point), whose RMS is d / sqrt(2)."""
+    d = 0.01
+    ref = _circle(2000)
+    p = ref + np.array([d, 0.0])
+    closed = np.vstack([ref, ref[:1]])
+    assert rmse_trajectory(p, ref) == pytest.approx(d, rel=1e-9)
+    assert rmse_path(p, closed) == pytest.approx(d / math.sqrt(2), rel=1e-3)
+
+
+def test_concentric_circle_path_error_is_radial() -> None:
+    ref = _circle(4000)
+    p = _circle(300, radius=1.05, phase=0.001)
+    assert rmse_path(p, np.vstack([ref, ref[:1]])) == pytest.approx(0.05, abs=1e-5)
+
+
+def test_time_shifted_reference() -> None:
+    """On the path but late by dt: path error ~0, trajectory error the chord 2 r sin(w dt / 2)."""
+    w, dt, t = 0.2 * np.pi, 0.5, np.linspace(0, 10, 400)
+    ref = np.stack([np.cos(w * t), np.sin(w * t)], -1)
+    p = np.stack([np.cos(w * (t - dt)), np.sin(w * (t - dt))], -1)
+    dense = _circle(20000)
+    assert rmse_path(p, np.vstack([dense, dense[:1]])) < 1e-6
+    assert rmse_trajectory(p, ref) == pytest.approx(2 * math.sin(w * dt / 2), rel=1e-9)
+
+
+def test_polyline_distance_uses_segments_not_vertices() -> None:
+    line = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]])
+    pts = np.array([[5.0, 0.3], [-1.0, 0.0], [12.0, 2.5], [11.0, 7.0], [10.0, 0.0]])
+    expected = [0.3, 1.0, 2.0, math.hypot(1.0, 2.0), 0.0]
+    np.testing.assert_allclose(polyline_distance(pts, line), expected, atol=1e-12)

@@ -55,6 +55,10 @@ class ClosedLoopSession:
 
     def __init__(self, tmp_path: Path, *, hil_args: tuple[str, ...] = (), **control: Any) -> None:
         self.tmp = tmp_path
+        # the daemon appends to an existing telemetry file (a restart continues it): one left
+        # by an earlier session in this folder would be read as part of this one
+        for stale in tmp_path.glob("telemetry-*.csv"):
+            stale.unlink()
         self.controller_port = _free_udp_port()
         self.record = tmp_path / "run.npy"
         self.config = _daemon_config(tmp_path, **control)

@@ -75,6 +75,7 @@ from revnm.control.trajectory import Sequence as PlanSequence
 from revnm.kinematics import Kinematics
 from revnm.machine import load_machine
 from revnm_tools.closed_loop import ClosedLoopSession, read_telemetry
+from revnm_tools.metrics import polyline_distance, rmse_path, rmse_trajectory
 
 MACHINE = load_machine()
 KIN = Kinematics.from_machine(MACHINE)
@@ -168,34 +169,6 @@ def load_controller(name_or_path: str, tuned_dir: Path = TUNED_DIR) -> Controlle
 
 
 # --- metrics (eq 33) -----------------------------------------------------------------------
-
-
-def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
-    """Distance (m) from each of ``points`` (n, 2) to the nearest point of ``polyline`` (m, 2),
-    segments included (not only its vertices)."""
-    points = np.asarray(points, float)
-    a, b = np.asarray(polyline[:-1], float), np.asarray(polyline[1:], float)
-    if len(polyline) == 1:
-        return np.linalg.norm(points - polyline[0], axis=1)
-    ab = b - a
-    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-    out = np.empty(len(points))
-    for start in range(0, len(points), 256):  # chunks bound the (n, m, 2) temporary
-        p = points[start : start + 256, None, :]
-        s = np.clip(np.einsum("nmk,mk->nm", p - a, ab) / length2, 0.0, 1.0)
-        nearest = a + s[..., None] * ab
-        out[start : start + 256] = np.sqrt(np.min(np.sum((p - nearest) ** 2, axis=-1), axis=1))
-    return out
-
-
-def rmse_trajectory(p: np.ndarray, p_ref: np.ndarray) -> float:
-    """Eq 33, trajectory: sqrt(mean ||p_t - p_ref_t||^2), m (both (n, 2), m)."""
-    return float(np.sqrt(np.mean(np.sum((np.asarray(p) - np.asarray(p_ref)) ** 2, axis=1))))
-
-
-def rmse_path(p: np.ndarray, path: np.ndarray) -> float:
-    """Eq 33, path: sqrt(mean_t min_tau ||p_t - p_ref_tau||^2), m, over the polyline ``path``."""
-    return float(np.sqrt(np.mean(polyline_distance(p, path) ** 2)))
 
 
 def reference_path(task: Trajectory, step: float = PATH_STEP) -> np.ndarray:
@@ -423,6 +396,8 @@ async def _run_once(
     seed: int,
 ) -> RunResult:
     folder.mkdir(parents=True, exist_ok=True)
+    for stale in [*folder.glob("daemon-*.log"), folder / "evaluation-error.txt"]:
+        stale.unlink(missing_ok=True)  # an earlier run's or attempt's (its telemetry: the session)
     task = build_task(task_config)
     hil_args = ["--seed", str(seed), "--pacing", pacing]  # later options win (argparse)
     if FAULTS[faults] is not None:

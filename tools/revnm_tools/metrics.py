@@ -1,4 +1,4 @@
-"""Evaluation metrics of issue 5: the paper's prediction accuracy eta and the RMSEs of eq 33.
+"""Evaluation metrics: the paper's prediction accuracy eta (issue 5), the RMSEs of eq 33 (issue 6).
 
 Prediction accuracy (paper, "Simulation"): eta = 1 - |(dx_hat - dx) / dx| per sample, where dx
 is the actual change of the joint angle over one sampling period and dx_hat the model's
@@ -121,24 +121,34 @@ def plot_eta_histograms(results: dict[str, EtaResult], path: str) -> None:
 # --------------------------------------------------------------------------- eq 33
 
 
-def rmse_trajectory(p: np.ndarray, p_ref: np.ndarray) -> float:
-    """Trajectory tracking RMSE (eq 33): pointwise, sqrt(mean_t ||p_t - p_ref_t||^2).
+def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``points`` (n, 2) to the nearest point of ``polyline`` (m, 2),
+    segments included (not only its vertices)."""
+    points = np.asarray(points, float)
+    a, b = np.asarray(polyline[:-1], float), np.asarray(polyline[1:], float)
+    if len(polyline) == 1:
+        return np.linalg.norm(points - polyline[0], axis=1)
+    ab = b - a
+    length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    out = np.empty(len(points))
+    for start in range(0, len(points), 256):  # chunks bound the (n, m, 2) temporary
+        p = points[start : start + 256, None, :]
+        s = np.clip(np.einsum("nmk,mk->nm", p - a, ab) / length2, 0.0, 1.0)
+        nearest = a + s[..., None] * ab
+        out[start : start + 256] = np.sqrt(np.min(np.sum((p - nearest) ** 2, axis=-1), axis=1))
+    return out
 
-    ``p`` and ``p_ref`` are (n, d) at the same instants.
-    """
-    p, p_ref = np.atleast_2d(p), np.atleast_2d(p_ref)
+
+def rmse_trajectory(p: np.ndarray, p_ref: np.ndarray) -> float:
+    """Eq 33, trajectory: sqrt(mean_t ||p_t - p_ref_t||^2), m; ``p`` and ``p_ref`` (n, 2) m at
+    the same instants."""
+    p, p_ref = np.atleast_2d(np.asarray(p, float)), np.atleast_2d(np.asarray(p_ref, float))
     if p.shape != p_ref.shape:
         raise ValueError(f"p {p.shape} and p_ref {p_ref.shape} differ")
     return float(np.sqrt(np.mean(np.sum((p - p_ref) ** 2, axis=1))))
 
 
-def rmse_path(p: np.ndarray, p_ref: np.ndarray, chunk: int = 4096) -> float:
-    """Path following RMSE (eq 33): each p_t against the nearest point of the reference path,
-    sqrt(mean_t min_tau ||p_t - p_ref_tau||^2). ``p`` (n, d), ``p_ref`` (m, d) (a densely
-    sampled reference; the distance is to its points, not to the segments between them)."""
-    p, p_ref = np.atleast_2d(p), np.atleast_2d(p_ref)
-    nearest = np.empty(len(p))
-    for i in range(0, len(p), chunk):
-        d2 = np.sum((p[i : i + chunk, None, :] - p_ref[None, :, :]) ** 2, axis=2)
-        nearest[i : i + chunk] = d2.min(axis=1)
-    return float(np.sqrt(nearest.mean()))
+def rmse_path(p: np.ndarray, path: np.ndarray) -> float:
+    """Eq 33, path: sqrt(mean_t min_tau ||p_t - p_ref_tau||^2), m: each p_t (n, 2) against the
+    nearest point of the reference path, the polyline ``path`` (m, 2), segments included."""
+    return float(np.sqrt(np.mean(polyline_distance(p, path) ** 2)))
