@@ -4,6 +4,9 @@
 # preprocessing, training on this machine's CPU (torch 2.13 CPU build, 2 threads) for at most
 # 480 s, export with parity check, atomic deploy into the package's model folder.
 # Training reports, checkpoint and plots go to out/model/.
+# The hybrid controller's tuned gains belong to the model (their file records its sha256, a
+# test checks it): after a new model, re-tune with
+#   .venv/bin/python tools/tune_gains.py hybrid --budget 60 --seed 0 --start tuned
 #
 # The weights are bit-for-bit reproducible for the same epochs on the same torch build; with
 # a time budget the number of epochs depends on the computer's speed and load (the JSON

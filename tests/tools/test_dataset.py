@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -356,3 +357,25 @@ def test_online_history_fills_a_lost_state_and_restarts_after_a_long_gap(
     np.testing.assert_allclose(history.gather(0)[3], 0.5 * (rec.q[19, 0] + rec.q[21, 0]))
     push(26)  # four lost in a row: beyond max_fill, the history starts over
     assert not history.ready
+
+
+def test_a_wider_state_set_for_t1_alone() -> None:
+    wide = StateSet(own_lags=4, other_lags=4, command_lags=4, other_commands=True)
+    ss = StateSet(t1=wide)
+    joints = ("boom", "arm")
+    names = ss.names(joints, 0)
+    base = StateSet().names(joints, 0)
+    assert names[: len(base)] == base and len(set(names)) == len(names)
+    assert set(names) == set(base) | set(wide.names(joints, 0))
+    assert "arm.u[k-4]" in names and "boom.x1[k-4]" in names
+    cols = ss.term_columns(joints, 0)
+    assert cols["t1"] == list(range(len(names)))
+    assert cols["t2"] == cols["t3"] == cols["s"] == list(range(len(base)))
+    assert StateSet().term_columns(joints, 0) is None
+    assert ss.max_lag == 4
+    assert (
+        StateSet.from_dict(asdict(ss)) == ss
+        and StateSet.from_dict(asdict(StateSet())) == StateSet()
+    )
+    with pytest.raises(ValueError, match="T1 set"):
+        StateSet(t1=ss)

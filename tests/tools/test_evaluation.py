@@ -3,6 +3,7 @@ the fair search, and one real closed-loop run (revnm-hil + revnm-daemon on loopb
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from pathlib import Path
@@ -12,6 +13,7 @@ import pytest
 import yaml
 
 from revnm.config import ConfigError
+from revnm_daemon.config import SHIPPED_MODELS
 from revnm_tools import evaluation as ev
 from revnm_tools import tuning
 
@@ -116,3 +118,10 @@ def test_end_to_end_short_line_with_pd(tmp_path: Path) -> None:
     for fig in ("joints", "cartesian", "input"):
         assert (out / f"{fig}-short_line.png").stat().st_size > 1000
 
+
+def test_the_tuned_hybrid_belongs_to_the_shipped_model() -> None:
+    """Gains are tuned for one model: retraining the shipped model needs a re-tune
+    (tools/tune_gains.py hybrid ... --start tuned), which records the new model's sha256."""
+    tuned = yaml.safe_load((ev.TUNED_DIR / "hybrid.yaml").read_text())
+    shipped = (SHIPPED_MODELS / "excavator-39t.onnx").read_bytes()
+    assert tuned["tuning"]["model_sha256"] == hashlib.sha256(shipped).hexdigest()

@@ -77,3 +77,38 @@ def test_bidirectional_training_fits_a_known_affine_plant() -> None:
     loss_y, loss_x = bidirectional_losses(model, h, x2, x3, u, dx)
     assert loss_y.item() < 0.02 * first and loss_x.item() < 0.02 * first
     assert loss_y.item() < 1e-3
+
+
+def test_terms_read_only_their_columns_and_stay_so_in_training() -> None:
+    """A wider set for T1 alone (StateSet.t1): T2, T3 and S ignore the extra columns, before
+    and after training, and the inverse is still exact."""
+    torch.manual_seed(0)
+    base, features = [0, 1, 2, 3], 7
+    model = JointRevNM(
+        features, 1.0, {"t1": list(range(features)), "t2": base, "t3": base, "s": base}
+    )
+    generator = torch.Generator().manual_seed(2)
+    h = torch.rand(512, features, generator=generator)
+    x2, x3, u = (torch.rand(512, generator=generator) for _ in range(3))
+    target = tuple(torch.rand(512, generator=generator) for _ in range(3))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    for _ in range(20):
+        loss_y, loss_x = bidirectional_losses(model, h, x2, x3, u, target)
+        opt.zero_grad()
+        (loss_y + loss_x).backward()
+        opt.step()
+    for term in ("t2", "t3", "s"):
+        assert torch.count_nonzero(getattr(model, term)[0].weight[:, 4:]) == 0
+    assert torch.count_nonzero(model.t1[0].weight[:, 4:]) > 0
+    other = h.clone()
+    other[:, 4:] = torch.rand(512, 3, generator=generator)
+    with torch.no_grad():
+        a, b = model.terms(h), model.terms(other)
+        assert not torch.equal(a[0], b[0])  # T1 reads them
+        for i in (1, 2, 3):
+            assert torch.equal(a[i], b[i])
+        back = model(h, *model.inverse(h, *target))
+    for reproduced, wanted in zip(back, target, strict=True):
+        assert torch.max(torch.abs(reproduced - wanted)).item() <= 1e-5
+    with pytest.raises(ValueError, match="columns of t2"):
+        JointRevNM(features, 1.0, {"t2": [0, 9]})

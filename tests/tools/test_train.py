@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -10,7 +11,13 @@ import torch
 
 from revnm.machine import load_machine
 from revnm_hil.plant import PlantParams
-from revnm_tools.dataset import Recording, StateSet, TrainingSet, build_training_set
+from revnm_tools.dataset import (
+    DEFAULT_STATE_SET,
+    Recording,
+    StateSet,
+    TrainingSet,
+    build_training_set,
+)
 from revnm_tools.excitation import generate
 from revnm_tools.revnm_model import JointRevNM, bidirectional_losses
 from revnm_tools.train import (
@@ -146,5 +153,14 @@ def test_cli_writes_checkpoint_report_and_pngs(tmp_path) -> None:
     rep = json.loads(out.with_suffix(".json").read_text())
     assert set(rep["eta_test"]) == {"boom", "arm"}
     assert rep["form"] == "discrete" and rep["wall_seconds"]["train"] > 0
+    assert rep["state_set"] == asdict(DEFAULT_STATE_SET)  # the CLI's default is the shipped set
     assert load_checkpoint(out.with_suffix(".pt")).content_hash == rep["content_hash"]
-    assert out.with_suffix(".losses.png").exists() and out.with_suffix(".eta.png").exists()
+    for png in (".losses.png", ".eta.png", ".prediction.png"):
+        assert out.with_suffix(png).stat().st_size > 1000
+    assert set(rep["eta_test_by_horizon"]) == {
+        "1 periods",
+        "2 periods",
+        "5 periods",
+        "10 periods",
+        "20 periods",
+    }

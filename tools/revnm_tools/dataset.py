@@ -418,7 +418,8 @@ class StateSet:
     The column names follow :mod:`revnm.control.features`, which also gathers them, offline
     here and on line in the controller.
     The paper's Δt is not included: the sampling period is constant.
-    Default (the *motion* set, 12 columns): two past periods of the own states (the valve and
+    The dataclass default is the *motion* set (12 columns; the shipped model adds a wider set
+    for T1 alone, :data:`DEFAULT_STATE_SET`): two past periods of the own states (the valve and
     pump lag spans about 0.1 s) and the other joint's current states (coupling through the
     linkage and the shared pump); no pressures, pump channels or past commands. Why, measured
     (300 excitation runs, 90 s of training each, targets at 2.5 Hz): the *full* set (plus own
@@ -431,6 +432,13 @@ class StateSet:
     compensation). The motion set gives a static inverse, u = f(motion, desired jerk): the
     feedforward the hybrid controller needs; with it the same test gave 3.2 / 1.8 cm. See
     :mod:`revnm.control.hybrid`.
+
+    ``t1``: an optional wider set read by T1 alone (eq 14 row 1, the correction of the rate
+    that predicts the angle change); T2, T3 and S read only the columns of this set. h is
+    this set's columns followed by those of ``t1`` it lacks (:meth:`names`,
+    :meth:`term_columns`). The inverse's u = exp(-S) (dx3 - T3) then stays a function of the
+    motion alone while the forward model's dx1 sees the spool and the pump through past
+    commands (and pressures, if ``t1`` has them).
     """
 
     own_lags: int = 2
@@ -439,13 +447,39 @@ class StateSet:
     pump: bool = False
     command_lags: int = 0
     other_commands: bool = False
+    t1: StateSet | None = None
+
+    def __post_init__(self) -> None:
+        if self.t1 is not None and self.t1.t1 is not None:
+            raise ValueError("the state set of T1 cannot have a T1 set of its own")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> StateSet:
+        """The inverse of ``dataclasses.asdict`` (a training set's ``meta["state_set"]``)."""
+        d = dict(d)
+        t1 = d.pop("t1", None)
+        return cls(**d, t1=None if t1 is None else cls.from_dict(t1))
 
     @property
     def max_lag(self) -> int:
-        return max(self.own_lags, self.other_lags or 0, self.command_lags)
+        own = max(self.own_lags, self.other_lags or 0, self.command_lags)
+        return own if self.t1 is None else max(own, self.t1.max_lag)
 
     def names(self, joints: tuple[str, ...], j: int) -> tuple[str, ...]:
-        """Column names of h for joint index ``j``."""
+        """Column names of h for joint index ``j``: this set's, then the extra ones of T1."""
+        own = self._own_names(joints, j)
+        if self.t1 is None:
+            return own
+        return own + tuple(n for n in self.t1.names(joints, j) if n not in own)
+
+    def term_columns(self, joints: tuple[str, ...], j: int) -> dict[str, list[int]] | None:
+        """The columns of h each term reads ({"t1", "t2", "t3", "s"}), None when all read h."""
+        if self.t1 is None:
+            return None
+        base = list(range(len(self._own_names(joints, j))))  # h starts with them
+        return {"t1": list(range(len(self.names(joints, j)))), "t2": base, "t3": base, "s": base}
+
+    def _own_names(self, joints: tuple[str, ...], j: int) -> tuple[str, ...]:
         me, others = joints[j], [o for i, o in enumerate(joints) if i != j]
 
         def lagged(name: str, lags: range) -> list[str]:
@@ -476,9 +510,25 @@ class StateSet:
 
     def usable(self, rec: Recording) -> bool:
         """Whether ``rec`` carries the channels this state set needs."""
+        if self.t1 is not None and not self.t1.usable(rec):
+            return False
         if self.pressures != "none" and rec.pressures is None:
             return False
         return not (self.pump and (rec.supply_pressure is None or rec.displacement is None))
+
+
+DEFAULT_STATE_SET = StateSet(
+    t1=StateSet(own_lags=4, other_lags=4, command_lags=4, other_commands=True)
+)
+"""The shipped model's state set: the motion set for every term, and for T1 alone also both
+joints' states and commands of the last four periods (0.2 s: the spool and the pump's
+stroke; 38 columns per joint). Measured (``tools/train.py --runs 2000 --duration 18 --seed 1
+--time-budget 480``, eta at 4 quanta on the test runs): boom 0.851 / arm 0.822 against 0.673
+/ 0.675 for the motion set alone, with the same closed-loop tracking (the inverse is that of
+the motion set; T1 enters the hybrid law only through its rate correction, and along the
+reference its past commands are the feedforward's own). Pressures in T1 (``pressures="all",
+pump=True``) predict better still, 0.891 / 0.863, but feed the measured pressures into the
+hybrid's feedforward and double its errors (:mod:`revnm_tools.train`)."""
 
 
 # --------------------------------------------------------------------------- normaliser
@@ -656,7 +706,7 @@ def build_training_set(
     *,
     seed: int = 0,
     form: Form = "continuous",
-    state_set: StateSet = StateSet(),
+    state_set: StateSet = DEFAULT_STATE_SET,
     preprocessing: Preprocessing = Preprocessing(),
     fractions: tuple[float, float, float] = (0.8, 0.1, 0.1),
     block_seconds: float | None = None,

@@ -44,7 +44,9 @@ class JointRevNM(nn.Module):
     Tensors are (batch,) for x2, x3, u and the derivatives, (batch, features) for h.
     """
 
-    def __init__(self, features: int, clamp: float = 1.0) -> None:
+    def __init__(
+        self, features: int, clamp: float = 1.0, term_columns: dict[str, list[int]] | None = None
+    ) -> None:
         super().__init__()
         if features < 1 or not clamp > 0.0:
             raise ValueError("features must be >= 1 and clamp > 0")
@@ -54,6 +56,7 @@ class JointRevNM(nn.Module):
         self.t2 = mlp(features)
         self.t3 = mlp(features)
         self.s = mlp(features)
+        self.term_columns = None if term_columns is None else _restrict(self, term_columns)
 
     def terms(
         self, h: torch.Tensor
@@ -81,6 +84,30 @@ class JointRevNM(nn.Module):
         """The range of exp(S): the input gain the model can express."""
         bound = self.clamp * math.pi / 2
         return math.exp(-bound), math.exp(bound)
+
+
+TERMS = ("t1", "t2", "t3", "s")
+
+
+def _restrict(model: JointRevNM, term_columns: dict[str, list[int]]) -> dict[str, list[int]]:
+    """Let each term read only its columns of h: the first layer's weights of the others are
+    zero and their gradients masked, so they stay exactly zero under Adam (no weight decay)
+    and the exported graph needs nothing special (:class:`revnm_tools.dataset.StateSet`)."""
+    out = {}
+    for term in TERMS:
+        cols = sorted(set(term_columns.get(term, range(model.features))))
+        if not cols or cols[0] < 0 or cols[-1] >= model.features:
+            raise ValueError(f"columns of {term} must be in 0..{model.features - 1}, got {cols}")
+        out[term] = cols
+        if len(cols) == model.features:
+            continue
+        first = getattr(model, term)[0]
+        mask = torch.zeros(model.features)
+        mask[cols] = 1.0
+        with torch.no_grad():
+            first.weight.mul_(mask)
+        first.weight.register_hook(lambda grad, m=mask: grad * m)
+    return out
 
 
 def bidirectional_losses(

@@ -16,29 +16,43 @@ and content hash, the training configuration and the loss history.
 
 CLI (``tools/train.py``): generates excitation data (:mod:`revnm_tools.excitation`), builds
 the training set (default ``--form discrete``, the default :class:`StateSet`), trains and
-writes ``<out>.pt``, ``<out>.losses.png``, ``<out>.eta.png`` and ``<out>.json`` (eta per joint
-on the held-out test runs, also at other small-|dx| thresholds, and the wall times).
+writes ``<out>.pt``, ``<out>.losses.png``, ``<out>.eta.png``, ``<out>.prediction.png`` (the
+forecast against the actual angle change on a held-out run, like the paper's Fig.
+"prediction") and ``<out>.json`` (eta per joint on the held-out test runs, also at other
+small-|dx| thresholds and over forecast horizons of 1-20 periods, and the wall times).
 
-Measured on the 2-core workstation (torch 2.13 CPU, 2 threads, other jobs running), the
-shipped model (``scripts/train_default_model.sh``: ``--runs 2000 --duration 18 --seed 1
---time-budget 480``; 10 simulated hours, default motion state set, targets at 2.5 Hz,
-discrete form): 6 s generation, 2.5 s training set, 486 s training (boom 26 epochs, arm 51,
-both stopped by the budget), eta on the test runs with |dx| below 4 quanta excluded: boom
-0.674, arm 0.679 against the measured angle change; 0.644 / 0.679 against the emulator's
-noise-free angle. The paper reports 0.95 / 0.90, the issue's goal is 0.97: not met.
+Measured on the 2-core workstation (torch 2.13 CPU, 2 threads), 2026-12-15, the shipped
+recipe (``scripts/train_default_model.sh``: ``--runs 2000 --duration 18 --seed 1
+--time-budget 480``; 10 simulated hours, :data:`revnm_tools.dataset.DEFAULT_STATE_SET`,
+targets at 2.5 Hz, discrete form): 6 s generation, 3 s training set, 480 s training (boom 35
+epochs, arm 39, both stopped by the budget), eta on the test runs with |dx| below 4 quanta
+excluded: **boom 0.851, arm 0.822** against the measured angle change (0.748 / 0.767 against
+the emulator's noise-free angle, which keeps the 2-6 Hz hydraulic motion the 2.5 Hz target
+leaves out); at 8 quanta 0.891 / 0.857. The paper reports 0.95 / 0.90; the issue's goal of
+0.97 is not met. The motion set alone (every term on the same 12 columns, ``--t1-lags 0``,
+the previous default) gives 0.673 / 0.675; T1 with pressures and pump as well
+(``--t1-pressures all --t1-pump``) 0.891 / 0.863, but its measured pressures reach the hybrid
+controller's feedforward through T1: simulation circle 2.6 / 4.9 cm path / trajectory RMSE
+against 1.1 / 2.2 with the same gains (``tools/evaluate.py``), so it is not the default.
 
-Why so far below, honestly: the first version reported 0.98 / 0.98, but its inputs were the
-zero-phase filtered states, which at sample k already contain samples k+1, k+2 (a look at
-the change being predicted); with causal inputs, what the controller has, the same
-configuration gave 0.78 (after only 3 epochs on a loaded machine; 300 runs and 90 s gave
-0.80). One period of 50 ms ahead, the change of the angle depends on the
-rate now (the causal estimate carries the 0.02 deg inclinometer's noise: 3.4e-4 rad per
-period, half the 4-quanta threshold) and on the valve's response to the command of this
-period; eta weighs every sample alike, so the many small changes dominate. A linear
-regression on the same inputs gives 0.73; noise-free sensors raise it to 0.85 (300 runs).
-The state set that predicts best (own pressures, pump, two past commands: 0.86 / 0.82 on 300
-runs) is not the default because its inverse is incremental and chatters in closed loop
-(:class:`revnm_tools.dataset.StateSet`); the motion set trades prediction for a usable inverse.
+Where the rest goes, measured rather than argued:
+  * The target is not the limit. A predictor that knew the true (noise-free, equally
+    filtered) change scores 0.977 / 0.981 against the measured target: its noise costs 2 %.
+  * Causal information is. The best causal predictor found on the same data, split, target
+    and threshold, a generic 3 x 256 MLP on every channel the cab sends with 12 periods of
+    history (angles, rates, accelerations, all pressures, pump, both joints' past commands:
+    :mod:`revnm_tools.eta_ceiling`, ``tools/eta_ceiling.py --runs 2000 --duration 18 --seed 1
+    --time-budget 420``), reaches 0.934 / 0.913 in 7 minutes: about the paper's figures, and
+    short of 0.97. A linear regression on 12 periods of raw angles and commands gives
+    0.75 / 0.74 (0.81 / 0.76 with noise-free angles).
+  * The state set trades prediction for the inverse the hybrid controller needs: past
+    commands or pressures in T3 and S make the inverse incremental, u_k = u_k-1 + a
+    correction, and the loop chatter (:class:`revnm_tools.dataset.StateSet`); pressures in
+    T1 close a loop through the hydraulics (above).
+  * Longer horizons do not help: forecasts over 2-20 periods (:mod:`revnm_tools.forecast`,
+    the model's integrator chain rolled with the recorded commands) score 0.53-0.77, since
+    the predicted x3 drifts; the forward model is a one-period observer, not a simulator.
+The first version's 0.98 had zero-phase filtered inputs (a look at samples k+1, k+2).
 """
 
 from __future__ import annotations
@@ -69,6 +83,7 @@ from revnm_tools.dataset import (
     build_training_set,
 )
 from revnm_tools.excitation import generate
+from revnm_tools.forecast import evaluate_eta_horizons, forecast_changes, plot_forecast
 from revnm_tools.metrics import (
     EtaResult,
     default_min_change,
@@ -87,6 +102,8 @@ except ImportError:  # optional: a plain stderr line instead
 
 CHECKPOINT_VERSION = 1
 HISTORY_KEYS = ("train_loss_y", "train_loss_x", "val_loss_y", "val_loss_x")
+HORIZONS = (1, 2, 5, 10, 20)
+"""Forecast horizons of the report's eta (periods of 50 ms: up to 1 s)."""
 
 
 @dataclass(frozen=True)
@@ -222,7 +239,10 @@ def train(
         gen = torch.Generator().manual_seed(seed * 1000 + j)
         tr = _tensors(training_set, "train", joint, device)
         va = _tensors(training_set, "validation", joint, device)
-        model = JointRevNM(tr["h"].shape[1], clamp).to(device)
+        term_columns = StateSet.from_dict(training_set.meta["state_set"]).term_columns(
+            training_set.joints, j
+        )
+        model = JointRevNM(tr["h"].shape[1], clamp, term_columns).to(device)
         opt = torch.optim.Adam(model.parameters(), lr=lr)
         sched = (
             None
@@ -366,7 +386,12 @@ def save_checkpoint(result: TrainResult, path: str | Path) -> None:
         "version": CHECKPOINT_VERSION,
         "joints": list(result.models),
         "models": {
-            j: {"features": m.features, "clamp": m.clamp, "state_dict": m.state_dict()}
+            j: {
+                "features": m.features,
+                "clamp": m.clamp,
+                "term_columns": m.term_columns,
+                "state_dict": m.state_dict(),
+            }
             for j, m in result.models.items()
         },
         "config": asdict(result.config),
@@ -390,7 +415,9 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> TrainResult:
         )
     models = {}
     for j in p["joints"]:
-        m = JointRevNM(p["models"][j]["features"], p["models"][j]["clamp"])
+        m = JointRevNM(
+            p["models"][j]["features"], p["models"][j]["clamp"], p["models"][j].get("term_columns")
+        )
         m.load_state_dict(p["models"][j]["state_dict"])
         models[j] = m.to(device).eval()
     norm = Normaliser.from_dict(p["normaliser"]) if p["normaliser"] is not None else None
@@ -423,6 +450,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--pressures", choices=("none", "own", "all"), default="none")
     ap.add_argument("--pump", action="store_true", help="add supply pressure, displacement")
     ap.add_argument("--command-lags", type=int, default=0)
+    ap.add_argument(
+        "--t1-lags",
+        type=int,
+        default=4,
+        help="T1 alone also reads both joints' states and past commands this far back "
+        "(0: every term reads the same set; default: DEFAULT_STATE_SET)",
+    )
+    ap.add_argument("--t1-pressures", choices=("none", "own", "all"), default="none")
+    ap.add_argument("--t1-pump", action="store_true")
     ap.add_argument(
         "--cutoff", type=float, default=Preprocessing().cutoff_hz, help="target low-pass, Hz"
     )
@@ -462,10 +498,21 @@ def main(argv: list[str] | None = None) -> None:
         pressures=a.pressures,
         pump=a.pump,
         command_lags=a.command_lags,
+        t1=None
+        if a.t1_lags <= 0
+        else StateSet(
+            own_lags=a.t1_lags,
+            other_lags=a.t1_lags,
+            pressures=a.t1_pressures,
+            pump=a.t1_pump,
+            command_lags=a.t1_lags,
+            other_commands=True,
+        ),
     )
     directions = joint_directions(Kinematics.from_machine(machine))
+    recordings = Recording.from_excitation(runs, machine.joint_names)
     ts = build_training_set(
-        Recording.from_excitation(runs, machine.joint_names),
+        recordings,
         seed=a.seed,
         form=a.form,
         state_set=state_set,
@@ -495,11 +542,14 @@ def main(argv: list[str] | None = None) -> None:
     etas = evaluate_eta(result.models, ts, "test", min_change)
     clean = {f"excitation/{r}": runs.q_clean[r].astype(np.float64) for r in range(a.runs)}
     etas_clean = evaluate_eta_clean(result.models, ts, clean, "test", min_change)
+    etas_ahead = evaluate_eta_horizons(result.models, ts, recordings, HORIZONS, min_change)
     walls["evaluate"] = time.perf_counter() - t0
 
     save_checkpoint(result, out.with_suffix(".pt"))
     plot_losses(result.history, out.with_suffix(".losses.png"))
     plot_eta_histograms(etas, str(out.with_suffix(".eta.png")))
+    one_period = forecast_changes(result.models, ts, recordings, 1)
+    plot_forecast(one_period, ts.period, out.with_suffix(".prediction.png"))
     rep = {
         "command": " ".join(sys.argv) if argv is None else " ".join(argv),
         "machine": machine.name,
@@ -525,6 +575,10 @@ def main(argv: list[str] | None = None) -> None:
                 ).items()
             }
             for q in (0.5, 1.0, 2.0, 4.0, 8.0)
+        },
+        "eta_test_by_horizon": {  # forecasts over several periods (revnm_tools.forecast)
+            f"{h} periods": {j: {"eta": r.eta, "excluded": r.excluded} for j, r in e.items()}
+            for h, e in etas_ahead.items()
         },
         "wall_seconds": walls,
         "train_seconds_per_joint": result.seconds,

@@ -36,6 +36,7 @@ import argparse
 import asyncio
 import datetime as dt
 import gc
+import hashlib
 import json
 import math
 import sys
@@ -50,6 +51,8 @@ import numpy as np
 import yaml
 from scipy.stats import qmc
 
+from revnm.machine import load_machine
+from revnm_daemon.config import DEFAULT_MODEL, model_file
 from revnm_tools.closed_loop import SHIPPED
 from revnm_tools.evaluation import PATHS, TUNED_DIR, ControllerSpec, RunResult, run_one
 
@@ -331,6 +334,12 @@ def _header(
     )
 
 
+def _model_sha256(daemon: Mapping[str, Any]) -> str | None:
+    """sha256 of the model file the hybrid runs were made with: gains belong to a model."""
+    path = model_file(daemon.get("model", DEFAULT_MODEL), load_machine())
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None else None
+
+
 def tune(
     kind: str,
     *,
@@ -363,6 +372,7 @@ def tune(
     if not math.isfinite(best["score"]):
         raise RuntimeError(f"no {kind} run reached done: nothing written (see {work})")
     out_dir.mkdir(parents=True, exist_ok=True)
+    model = _model_sha256(daemon) if kind == "hybrid" else None
     body = {
         "name": kind,
         "controller": best["controller"],
@@ -376,6 +386,7 @@ def tune(
             "seed": seed,
             "repeats": repeats,
             "start": start,
+            **({"model_sha256": model} if model else {}),
         },
     }
     text = _header(kind, budget, seed, best, wall, repeats, start) + yaml.safe_dump(
@@ -394,6 +405,7 @@ def tune(
         "objective_paths": list(OBJECTIVE_PATHS),
         "box": [vars(p) for p in params],
         "start": start,
+        "model_sha256": model,
         "base": start_point,
         "wall_s": round(wall, 1),
         "best": best,

@@ -2,7 +2,7 @@
 # Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
 # Budget: 60 closed-loop evaluations. Box: kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2].
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 54, mean path 1.27 cm, mean trajectory 2.73 cm. Date: 2026-12-15; wall time 6.0 min. Log: hybrid.json
+# Best: evaluation 48, mean path 1.18 cm, mean trajectory 2.71 cm. Date: 2026-12-15; wall time 3.4 min. Log: hybrid.json
 name: hybrid
 controller:
   kind: hybrid
@@ -10,7 +10,7 @@ controller:
     boom: 20.0
     arm: 10.031105
   kd:
-    boom: 0.2
+    boom: 0.355656
     arm: 0.177828
   scale:
     boom: 0.75
@@ -19,8 +19,8 @@ controller:
     boom: 0.6
     arm: 0.6
   k2:
-    boom: 0.912432
-    arm: 0.912432
+    boom: 0.7
+    arm: 0.7
   k3:
     boom: 0.912432
     arm: 0.912432
@@ -29,11 +29,12 @@ controller:
   preview: 0.0
 daemon: {}
 tuning:
-  objective_m: 0.03998
-  path_m: 0.01272
-  trajectory_m: 0.02726
-  evaluation: 54
+  objective_m: 0.0389
+  path_m: 0.01184
+  trajectory_m: 0.02706
+  evaluation: 48
   budget: 60
   seed: 0
   repeats: 1
   start: tuned
+  model_sha256: d83ca92f6d0524315356ed03a0c3a6190288296f14bde996ce6ae403c50e9819
