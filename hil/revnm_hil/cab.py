@@ -24,7 +24,8 @@ Real-time pacing calls `advance` ``apply_delay`` after the tick's deadline, so a
 arrives later than that takes effect in the next period, as on the real cab computer;
 lockstep calls it once the command answering the state has arrived (`answered`) or its wait
 expired. The same sequence of commands therefore gives the same `advance` calls, hence the
-same trajectory, in both modes, as long as real-time answers come within ``apply_delay``.
+same trajectory, in both modes, as long as real-time answers come within ``apply_delay``
+(``late_answers`` in the snapshot counts the periods in which one did not).
 
 Clocks: `now` is the cab link's clock (watchdog, freshness): the wall clock in real time,
 simulated time ``t`` in lockstep, so that a lockstep loop running faster than real time does
@@ -153,6 +154,7 @@ class CabRig:
         self.received = 0
         self.applied = 0
         self.lockstep_timeouts = 0
+        self.late_answers = 0  #: periods integrated before the answer to their state came
         self.overruns = 0
         # lockstep bookkeeping: does the command answering the last state exist yet?
         self.answered = True
@@ -224,6 +226,8 @@ class CabRig:
         force now (see the module docstring); k += 1. Real-time path."""
         head = self.apply_delay_steps
         tail = self.params.steps_per_period - head
+        if not self.answered:  # real time: the answer missed apply_delay (or never came)
+            self.late_answers += 1
         answer = self._valve_command()
         if tail and not np.array_equal(answer, self.u):
             if head:
@@ -304,6 +308,7 @@ class CabRig:
                 "command": self.downlink.counters.as_dict(),
             },
             "lockstep_timeouts": self.lockstep_timeouts,
+            "late_answers": self.late_answers,
             "overruns": self.overruns,
             "stuck_valve_inexact_periods": self.actuators.inexact_periods,
         }

@@ -150,6 +150,18 @@ def test_arming_then_drive_applies_u_from_the_tick_after_it_arrives() -> None:
     assert loop.true_q[-1][0] - loop.true_q[driving][0] > 0.02
 
 
+def test_periods_integrated_before_their_answer_are_counted_late() -> None:
+    loop = Loop(make_rig(), drive({"boom": 0.6, "arm": 0.0}))
+    loop.run(30)
+    assert loop.rig.snapshot()["late_answers"] == 0  # every answer within the apply delay
+    loop.answering = False
+    loop.run(3)
+    assert loop.rig.snapshot()["late_answers"] == 3
+    loop.answering = True
+    loop.run(2)
+    assert loop.rig.snapshot()["late_answers"] == 3
+
+
 def test_watchdog_trips_within_250_ms_plus_a_period_and_drive_needs_a_hold() -> None:
     loop = Loop(make_rig(), drive({"boom": 0.6, "arm": 0.0}))
     loop.run(40)

@@ -20,6 +20,7 @@ from typing import Any
 
 import msgpack
 import numpy as np
+import pytest
 
 from revnm.protocol import CommandMessage, StateMessage, StatusBits, encode
 from revnm_hil.harness import HilProcess, ScriptedController, drive_when_armed, hold_always
@@ -127,17 +128,27 @@ async def test_lockstep_and_realtime_give_the_same_trajectory(tmp_path: Path) ->
             "arm": 0.5 * math.cos(state.seq / 5),
         }
 
-    runs = {}
-    for pacing in ("lockstep", "realtime"):
-        record = tmp_path / f"{pacing}.npy"
+    async def run(pacing: str, attempt: int) -> tuple[np.ndarray, dict]:
+        record = tmp_path / f"{pacing}-{attempt}.npy"
         controller = ScriptedController(JOINTS, policy=policy)
         async with hil_with(
             controller, "--operator-enable", "--pacing", pacing, "--duration", "3.5",
             "--record", str(record), "--seed", "3",
         ) as hil:  # fmt: skip
             assert await hil.wait(timeout=20) == 0
-        runs[pacing] = np.load(record)
-    lockstep, realtime = runs["lockstep"], runs["realtime"]
+        return np.load(record), json.loads(record.with_suffix(".json").read_text())["final"]
+
+    lockstep, final = await run("lockstep", 0)
+    assert final["late_answers"] == 0 and final["lockstep_timeouts"] == 0
+    # real time equals lockstep only while every answer arrives within the cab's 5 ms
+    # apply delay; on a loaded computer one may not (it then acts a period late, as on the
+    # machine, and the HIL counts it): such an attempt says nothing, try again
+    for attempt in range(3):
+        realtime, final = await run("realtime", attempt)
+        if final["late_answers"] == 0:
+            break
+    else:
+        pytest.fail(f"every real-time attempt had late answers: {final['late_answers']}")
     assert len(lockstep) == len(realtime) == 70
     assert np.any(lockstep["u_boom"] != 0.0)
     for name in (
