@@ -30,13 +30,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from revnm.control import joint_directions
-from revnm.kinematics import Kinematics
 from revnm.machine import load_machine
 from revnm_hil.plant import PlantParams
-from revnm_tools.dataset import Recording, StateSet, TrainingSet, build_training_set
+from revnm_tools.dataset import Preprocessing, StateSet, TrainingSet
 from revnm_tools.excitation import generate
 from revnm_tools.metrics import EtaResult, default_min_change, prediction_accuracy
+from revnm_tools.train import excitation_training_set
 
 __all__ = ["ceiling_state_set", "main", "predictability_ceiling"]
 
@@ -146,15 +145,11 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     machine = load_machine()
     runs = generate(PlantParams.from_machine(machine), a.runs, a.duration, a.seed)
-    directions = joint_directions(Kinematics.from_machine(machine))
     state_set = ceiling_state_set(a.lags)
-    ts = build_training_set(
-        Recording.from_excitation(runs, machine.joint_names),
-        seed=a.seed,
-        form="discrete",
-        state_set=state_set,
-        directions=dict(zip(machine.joint_names, directions.tolist(), strict=True)),
-    )
+    _, ts = excitation_training_set(
+        runs, machine, seed=a.seed, form="discrete", state_set=state_set,
+        preprocessing=Preprocessing(),  # the training CLI's default target filter
+    )  # fmt: skip
     min_change = default_min_change(machine.plant.sensors.angle_quantum, a.quanta)
     result = predictability_ceiling(
         ts, min_change=min_change, seed=a.seed, width=a.width, time_budget=a.time_budget

@@ -40,12 +40,12 @@ import torch
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from revnm.control.features import JOINT_CHANNELS, MACHINE_CHANNELS, channel_count
+from revnm.control.features import JOINT_CHANNELS, MACHINE_CHANNELS
 from revnm_tools.dataset import Preprocessing, Recording, StateSet, TrainingSet, preprocess
 from revnm_tools.metrics import EtaResult, prediction_accuracy
 from revnm_tools.revnm_model import JointRevNM
 
-__all__ = ["Forecast", "evaluate_eta_horizons", "forecast_changes", "plot_forecast"]
+__all__ = ["Forecast", "evaluate_eta_horizons", "forecast_changes", "forecast_eta", "plot_forecast"]
 
 _PER = len(JOINT_CHANNELS)
 _X1, _X2, _X3, _U = (JOINT_CHANNELS.index(c) for c in ("x1", "x2", "x3", "u"))
@@ -120,7 +120,6 @@ def forecast_changes(
         [_PER * j + c for j in range(n_joints) for c in range(_PER) if c > _U]
         + [_PER * n_joints + i for i in range(len(MACHINE_CHANNELS))]
     )
-    assert channel_count(n_joints) == _PER * n_joints + len(MACHINE_CHANNELS)
     rows = ts.data[split][joints[0]]
     dq_hat: dict[str, list[np.ndarray]] = {j: [] for j in joints}
     dq: dict[str, list[np.ndarray]] = {j: [] for j in joints}
@@ -180,11 +179,18 @@ def evaluate_eta_horizons(
 ) -> dict[int, dict[str, EtaResult]]:
     """eta per joint for each forecast horizon (periods); samples whose actual change over the
     horizon is below ``min_change`` rad are excluded and counted, as for one period."""
-    out = {}
-    for horizon in horizons:
-        f = forecast_changes(models, ts, recordings, horizon, split)
-        out[horizon] = {j: prediction_accuracy(f.dq_hat[j], f.dq[j], min_change) for j in ts.joints}
-    return out
+    return {
+        h: forecast_eta(forecast_changes(models, ts, recordings, h, split), min_change)
+        for h in horizons
+    }
+
+
+def forecast_eta(forecast: Forecast, min_change: float) -> dict[str, EtaResult]:
+    """eta per joint of one horizon's forecasts (small changes as in
+    :func:`evaluate_eta_horizons`)."""
+    return {
+        j: prediction_accuracy(forecast.dq_hat[j], forecast.dq[j], min_change) for j in forecast.dq
+    }
 
 
 def plot_forecast(

@@ -72,7 +72,7 @@ import torch
 
 from revnm.control import joint_directions
 from revnm.kinematics import Kinematics
-from revnm.machine import load_machine
+from revnm.machine import MachineDescription, load_machine
 from revnm_hil.plant import PlantParams
 from revnm_tools.dataset import (
     Normaliser,
@@ -82,8 +82,8 @@ from revnm_tools.dataset import (
     TrainingSet,
     build_training_set,
 )
-from revnm_tools.excitation import generate
-from revnm_tools.forecast import evaluate_eta_horizons, forecast_changes, plot_forecast
+from revnm_tools.excitation import ExcitationRuns, generate
+from revnm_tools.forecast import forecast_changes, forecast_eta, plot_forecast
 from revnm_tools.metrics import (
     EtaResult,
     default_min_change,
@@ -437,6 +437,30 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> TrainResult:
 # --------------------------------------------------------------------------- CLI
 
 
+def excitation_training_set(
+    runs: ExcitationRuns,
+    machine: MachineDescription,
+    *,
+    seed: int,
+    form: str,
+    state_set: StateSet,
+    preprocessing: Preprocessing,
+) -> tuple[list[Recording], TrainingSet]:
+    """The recordings of excitation runs and their training set, with the machine's command
+    directions (what this CLI trains on; :mod:`revnm_tools.eta_ceiling` uses the same)."""
+    recordings = Recording.from_excitation(runs, machine.joint_names)
+    directions = joint_directions(Kinematics.from_machine(machine))
+    ts = build_training_set(
+        recordings,
+        seed=seed,
+        form=form,
+        state_set=state_set,
+        preprocessing=preprocessing,
+        directions=dict(zip(machine.joint_names, directions.tolist(), strict=True)),
+    )
+    return recordings, ts
+
+
 def main(argv: list[str] | None = None) -> None:
     """Generate excitation data, build the training set, train, write checkpoint/PNG/JSON."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -509,16 +533,10 @@ def main(argv: list[str] | None = None) -> None:
             other_commands=True,
         ),
     )
-    directions = joint_directions(Kinematics.from_machine(machine))
-    recordings = Recording.from_excitation(runs, machine.joint_names)
-    ts = build_training_set(
-        recordings,
-        seed=a.seed,
-        form=a.form,
-        state_set=state_set,
+    recordings, ts = excitation_training_set(
+        runs, machine, seed=a.seed, form=a.form, state_set=state_set,
         preprocessing=Preprocessing(cutoff_hz=a.cutoff),
-        directions=dict(zip(machine.joint_names, directions.tolist(), strict=True)),
-    )
+    )  # fmt: skip
     walls["build_training_set"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -542,14 +560,14 @@ def main(argv: list[str] | None = None) -> None:
     etas = evaluate_eta(result.models, ts, "test", min_change)
     clean = {f"excitation/{r}": runs.q_clean[r].astype(np.float64) for r in range(a.runs)}
     etas_clean = evaluate_eta_clean(result.models, ts, clean, "test", min_change)
-    etas_ahead = evaluate_eta_horizons(result.models, ts, recordings, HORIZONS, min_change)
+    forecasts = {h: forecast_changes(result.models, ts, recordings, h) for h in HORIZONS}
+    etas_ahead = {h: forecast_eta(f, min_change) for h, f in forecasts.items()}
     walls["evaluate"] = time.perf_counter() - t0
 
     save_checkpoint(result, out.with_suffix(".pt"))
     plot_losses(result.history, out.with_suffix(".losses.png"))
     plot_eta_histograms(etas, str(out.with_suffix(".eta.png")))
-    one_period = forecast_changes(result.models, ts, recordings, 1)
-    plot_forecast(one_period, ts.period, out.with_suffix(".prediction.png"))
+    plot_forecast(forecasts[1], ts.period, out.with_suffix(".prediction.png"))
     rep = {
         "command": " ".join(sys.argv) if argv is None else " ".join(argv),
         "machine": machine.name,

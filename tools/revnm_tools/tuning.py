@@ -51,10 +51,9 @@ import numpy as np
 import yaml
 from scipy.stats import qmc
 
-from revnm.machine import load_machine
 from revnm_daemon.config import DEFAULT_MODEL, model_file
 from revnm_tools.closed_loop import SHIPPED
-from revnm_tools.evaluation import PATHS, TUNED_DIR, ControllerSpec, RunResult, run_one
+from revnm_tools.evaluation import MACHINE, PATHS, TUNED_DIR, ControllerSpec, RunResult, run_one
 
 OBJECTIVE_PATHS: tuple[str, ...] = ("simulation_circle", "experiment_circle")
 """Both circles of the paper: tuned on the simulation circle alone, the PD gains went up until
@@ -336,7 +335,7 @@ def _header(
 
 def _model_sha256(daemon: Mapping[str, Any]) -> str | None:
     """sha256 of the model file the hybrid runs were made with: gains belong to a model."""
-    path = model_file(daemon.get("model", DEFAULT_MODEL), load_machine())
+    path = model_file(daemon.get("model", DEFAULT_MODEL), MACHINE)
     return hashlib.sha256(path.read_bytes()).hexdigest() if path is not None else None
 
 
