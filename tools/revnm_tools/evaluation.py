@@ -99,7 +99,23 @@ from revnm_tools.daemon_run import (
     read_base_config,
     wait_outcome,
 )
-from revnm_tools.metrics import polyline_distance, rmse_path, rmse_trajectory
+from revnm_tools.metrics import (
+    BANDS,
+    band_powers,
+    polyline_distance,
+    polyline_projection,
+    rmse_path,
+    rmse_trajectory,
+)
+from revnm_tools.path_sets import (
+    HELD_OUT,
+    PATH_SETS,
+    SET_NAMES,
+    paths_of,
+    place,
+    rate_limited_duration,
+    set_of,
+)
 
 TUNED_DIR = Path(__file__).parents[2] / "daemon/revnm_daemon/configs/tuned"
 """Tuned controller files written by :mod:`revnm_tools.tuning` (one ``<name>.yaml`` each)."""
@@ -115,7 +131,8 @@ BASELINE_ROWS = 5
 ON_PATH_TOLERANCE = 1e-3
 """m: a telemetry reference this close to the reconstructed one (or the path) is on the task."""
 MIN_ROWS = 40
-"""Fewer counted rows (2 s) than this: nothing to evaluate."""
+"""Fewer counted rows (2 s) than this, or than half the task's rows (:func:`min_rows`):
+nothing to evaluate."""
 
 PATHS: dict[str, dict[str, Any]] = {
     # the paper's co-simulation circle, as shipped (2 laps of 10 s, 2 s ramps)
@@ -135,8 +152,21 @@ PATHS: dict[str, dict[str, Any]] = {
         ],
     },
 }
+BENCH_FAST_DURATIONS: dict[str, float] = {"fast_stroke": 5.45, "short_stroke": 2.35}
+"""s: the 39 t's rate-derived durations of the fast strokes (:func:`held_out_paths` derives
+the same from the joint rate limits; a test checks it)."""
+PATHS.update(
+    {
+        name: {**place(shape, tuple(SIMULATION_CIRCLE["center"]), 1.0),
+               **({"duration": BENCH_FAST_DURATIONS[name]} if name in BENCH_FAST_DURATIONS else {})}
+        for name, shape in HELD_OUT.items()
+    }
+)  # fmt: skip
+PATHS = {k: PATHS[k] for k in paths_of("all")}
 """The bench's evaluation paths on the shipped 39 t (daemon ``control.task`` sections; all pass
-``task_from_config``): the paper's circles as published. Another machine, or any machine
+``task_from_config``), in set order (:mod:`revnm_tools.path_sets`): the tuning set (the paper's
+circles as published), the held-out set (placed around the paper's simulation circle, centre
+(6.80, -2.12) m, radius 1 m) and the shipped line and dig. Another machine, or any machine
 through ``--cab``, is evaluated on :func:`workspace_paths`."""
 
 LABELS: dict[str, str] = {
@@ -253,8 +283,52 @@ def workspace_paths(ctx: MachineContext) -> dict[str, dict[str, Any]]:
         else:
             raise ValueError(f"{ctx.machine.name}: no place in the workspace for the {name}")
         out.update(shapes)
-    order = ("simulation_circle", "experiment_circle", "line", "dig")
-    return {k: out[k] for k in order}
+    sim = out["simulation_circle"]
+    out.update(held_out_paths(ctx, tuple(sim["center"]), float(sim["radius"])))
+    return {k: out[k] for k in paths_of("all")}
+
+
+HELD_OUT_SCALES = tuple(1.0 - 0.05 * k for k in range(11))
+"""Shrink factors tried, in order, for a held-out path that does not keep
+:data:`WORKSPACE_MARGIN` as designed (towards the simulation circle's centre; 1 on the 39 t)."""
+
+
+def held_out_paths(
+    ctx: MachineContext, center: tuple[float, float], radius: float
+) -> dict[str, dict[str, Any]]:
+    """The held-out set (:data:`revnm_tools.path_sets.HELD_OUT`) on ``ctx``'s machine, placed
+    relative to its simulation circle (``center`` m, ``radius`` m), each shrunk by the first
+    of :data:`HELD_OUT_SCALES` that keeps :data:`WORKSPACE_MARGIN`; the fast strokes' durations
+    from the joint rate limits the controller side knows (``collection_max_rate`` of
+    :func:`revnm.control.derived.derive_defaults`: description and commissioning file, never
+    the ``plant`` section). Raises ValueError naming the path that fits nowhere."""
+    limit = dict(derive_defaults(ctx.machine, ctx.commissioning).collection_max_rate)
+    out: dict[str, dict[str, Any]] = {}
+    for name, shape in HELD_OUT.items():
+        for scale in HELD_OUT_SCALES:
+            cfg = place(shape, center, radius, scale)
+            if cfg.get("duration", 0.0) is None:
+                try:
+                    peak = _peak_joint_rates(ctx, {**cfg, "duration": 1.0})
+                except ConfigError:
+                    continue
+                cfg["duration"] = rate_limited_duration(peak, limit)
+            if _task_margin(ctx, cfg) >= WORKSPACE_MARGIN:
+                out[name] = cfg
+                break
+        else:
+            raise ValueError(
+                f"{ctx.machine.name}: the held-out path {name} ({shape.note}) fits nowhere in "
+                f"the workspace (keeping {WORKSPACE_MARGIN} of each soft range)"
+            )
+    return out
+
+
+def _peak_joint_rates(ctx: MachineContext, task_config: Mapping[str, Any]) -> dict[str, float]:
+    """rad/s per joint: the largest |q'| of the task's reference (sampled every 5 ms)."""
+    task = build_task(task_config, ctx)
+    qd = np.array([task.sample(float(t)).qd for t in np.arange(0.0, task.duration, 0.005)])
+    return {j: float(np.max(np.abs(qd[:, k]))) for k, j in enumerate(ctx.joints)}
 
 
 def _shapes(
@@ -367,6 +441,37 @@ def motion_start(
     return int(np.argmax(moved)) if moved.any() else None
 
 
+def counting_start(
+    q: np.ndarray, q_ref: np.ndarray, ctx: MachineContext | None = None
+) -> tuple[int | None, list[str]]:
+    """(index of the first counted row, the joints considered) of a task's rows: ``q`` and
+    ``q_ref`` (rad, (n, joints)). The joints the reference moves (by more than
+    :data:`START_QUANTA` quanta over the task) are considered; counting starts at the first
+    row where any of them has moved :data:`START_QUANTA` quanta from its start
+    (:func:`motion_start`): the earliest joint, so a grading stroke that barely moves the boom
+    counts from the arm's start, not 1.5 s later. None when none of them moved."""
+    ctx = ctx or default_context()
+    quantum = [ctx.angle_quantum[j] for j in ctx.joints]
+    q_ref = np.asarray(q_ref, float)
+    moving = [
+        k
+        for k in range(len(ctx.joints))
+        if q_ref.size and np.ptp(q_ref[np.isfinite(q_ref[:, k]), k]) > START_QUANTA * quantum[k]
+    ]
+    starts = [motion_start(q[:, k], quantum[k]) for k in moving]
+    starts = [x for x in starts if x is not None]
+    return (min(starts) if starts else None), [ctx.joints[k] for k in moving]
+
+
+def min_rows(task: Trajectory, ctx: MachineContext | None = None) -> int:
+    """Counted rows a run needs to be scored: :data:`MIN_ROWS`, or half the task's rows (its
+    duration in sampling periods) when that is fewer, so a 2.5 s stroke (50 rows) is scored
+    from 25 rows on."""
+    ctx = ctx or default_context()
+    rows = math.floor(task.duration / ctx.machine.sampling_period + 1e-9)
+    return max(1, min(MIN_ROWS, rows // 2))
+
+
 def build_task(task_config: Mapping[str, Any], ctx: MachineContext | None = None) -> Trajectory:
     """The task of a daemon ``control.task`` section on ``ctx``'s machine (default: the shipped
     one); raises ConfigError when unusable."""
@@ -429,7 +534,9 @@ def evaluate_telemetry(
     Returns (lengths m, times s): ``path``, ``trajectory``, per-joint ``joint_rmse`` (rad),
     ``rows``, ``t_start`` (sim s of the first counted row), ``t_task_start``,
     ``start_delay`` (s from the task start to the boom moving), ``t_end``,
-    ``clock_lag_s``, ``holds``, ``max_tip_error``.
+    ``clock_lag_s``, ``holds``, ``max_tip_error``, ``path_power_cm2`` (cm^2 per band of
+    :data:`revnm_tools.metrics.BANDS`: the power of the signed cross-track error, the path
+    error with its side, at the telemetry's 20 Hz).
     """
     ctx = ctx or default_context()
     joint_names = ctx.joints
@@ -440,20 +547,18 @@ def evaluate_telemetry(
         raise ValueError("no telemetry row follows the task")
     rows = np.flatnonzero(on_task)
     q = _joint(tel, "q", joint_names)
-    quantum = [ctx.angle_quantum[j] for j in joint_names]
-    start = None
-    boom = [joint_names.index("boom")] if "boom" in joint_names else []
-    for joints in (boom, range(len(joint_names))):
-        starts = [motion_start(q[rows, j], quantum[j]) for j in joints]
-        starts = [x for x in starts if x is not None]
-        if starts:
-            start = min(starts)
-            break
+    start, moving = counting_start(q[rows], _joint(tel, "q_ref", joint_names)[rows], ctx)
     if start is None:
-        raise ValueError("no joint moved during the task")
+        raise ValueError(
+            f"no joint the reference moves ({', '.join(moving) or 'none'}) moved during the task"
+        )
     counted = rows[start:]
-    if len(counted) < MIN_ROWS:
-        raise ValueError(f"only {len(counted)} rows after the boom started: nothing to evaluate")
+    need = min_rows(task, ctx)
+    if len(counted) < need:
+        raise ValueError(
+            f"only {len(counted)} rows after the first joint started (needs {need}): nothing "
+            "to evaluate"
+        )
     p = ctx.kin.tip_position(q[counted])
     p_ref = np.stack([tel["p_refx"][counted], tel["p_refy"][counted]], -1).astype(float)
     t = np.asarray(tel["t"], float)
@@ -467,8 +572,12 @@ def evaluate_telemetry(
         if len(known) > 1
         else math.nan
     )
+    # the signed cross-track error's spectrum: what the hydraulic response adds where
+    cross, _ = polyline_projection(p, path)
+    power = band_powers(cross * 100.0, 1.0 / ctx.machine.sampling_period)  # cm -> cm^2
     return {
         "path": rmse_path(p, path),
+        "path_power_cm2": power,
         "trajectory": rmse_trajectory(p, p_ref),
         "max_tip_error": float(np.max(np.linalg.norm(p - p_ref, axis=1))),
         "joint_rmse": {
@@ -504,12 +613,15 @@ class RunResult:
     startup_failed: bool = False  #: a process did not start: the bench, not the controller
     attempts: int = 1  #: runs it took (tick-overrun retries, see run_one)
     machine_s: float = 0.0  #: s of machine time: the telemetry's ``t`` span (0: none)
+    seed: int | None = None  #: the HIL seed (None: a cab's run, its noise its own)
 
     def summary(self) -> dict[str, Any]:
         return {
             "controller": self.controller,
             "path": self.path,
+            "path_set": set_of(self.path),
             "faults": self.faults,
+            "seed": self.seed,
             "ok": self.ok,
             "error": self.error,
             "metrics": self.metrics,
@@ -586,6 +698,7 @@ async def run_one(
         machine_s += result.machine_s
         result.machine_s = machine_s
         result.attempts = attempt
+        result.seed = None if cab is not None else seed
         if result.ok or '"input": "tick_overrun"' not in (result.error or ""):
             break
     return result
@@ -655,18 +768,23 @@ async def run_matrix(
     path_configs: Mapping[str, Mapping[str, Any]] | None = None,
     cab: CabTarget | None = None,
     ctx: MachineContext | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> list[RunResult]:
-    """Every controller x path x fault condition, at most ``jobs`` sessions at once
-    (``path_configs``: the paths' task sections, default :data:`PATHS`). With ``cab``: one
-    run at a time against it (``faults`` ignored: reported as "cab"); an operator release
-    ends the matrix with the runs done so far."""
+    """Every controller x path x fault condition x HIL seed (``seeds``, default ``(seed,)``),
+    at most ``jobs`` sessions at once (``path_configs``: the paths' task sections, default
+    :data:`PATHS`); a run's folder is ``runs/<fault>-<path>-<controller>`` with one seed,
+    ``...-seed<n>`` with several. With ``cab``: one run at a time against it (``faults`` and
+    seeds ignored: reported as "cab"); an operator release ends the matrix with the runs done
+    so far."""
     path_configs = PATHS if path_configs is None else path_configs
+    seeds = tuple(seeds) if seeds else (seed,)
     limit = asyncio.Semaphore(max(1, jobs))
 
-    async def one(spec: ControllerSpec, path: str, fault: str) -> RunResult:
+    async def one(spec: ControllerSpec, path: str, fault: str, seed: int = seed) -> RunResult:
+        name = f"{fault}-{path}-{spec.name}" + (f"-seed{seed}" if len(seeds) > 1 else "")
         async with limit:
             result = await run_one(
-                spec, path, path_configs[path], out / "runs" / f"{fault}-{path}-{spec.name}",
+                spec, path, path_configs[path], out / "runs" / name,
                 faults=fault, pacing=pacing, seed=seed, cab=cab, ctx=ctx,
             )  # fmt: skip
             m = result.metrics
@@ -675,13 +793,16 @@ async def run_matrix(
                 if result.ok
                 else result.error.splitlines()[0][:200]
             )
-            print(f"  {fault:5s} {path:18s} {spec.name:16s} {result.wall_s:6.1f} s  {text}",
+            tag = "" if len(seeds) == 1 else f" seed {seed}"
+            print(f"  {fault:5s} {path:18s} {spec.name:16s}{tag} {result.wall_s:6.1f} s  {text}",
                   flush=True)  # fmt: skip
             return result
 
     if cab is None:
         return list(
-            await asyncio.gather(*(one(c, p, f) for f in faults for p in paths for c in specs))
+            await asyncio.gather(
+                *(one(c, p, f, s) for f in faults for p in paths for s in seeds for c in specs)
+            )
         )
     results: list[RunResult] = []
     for p in paths:
@@ -815,36 +936,120 @@ def _evaluate_run(
 # --- table and figures ---------------------------------------------------------------------
 
 
+SET_TITLES: dict[str, str] = {
+    "tuning": "Tuning set (the paths the gain search scores)",
+    "held_out": "Held-out set (never seen by the tuning)",
+    "shipped": "Shipped extras (the line and dig from before the split)",
+    "other": "Other paths",
+}
+
+
+def _order(specs: Sequence[ControllerSpec]) -> list[ControllerSpec]:
+    """The paper's controller order (manufacturer PD, PD with compensation, hybrid)."""
+    return sorted(specs, key=lambda c: list(LABELS).index(c.kind) if c.kind in LABELS else 9)
+
+
+def aggregate(results: Sequence[RunResult]) -> list[dict[str, Any]]:
+    """Per network condition x path x controller, over its HIL seeds: ``runs``, ``ok`` (runs
+    that reached done and were scored), ``seeds`` and ``stats``: per metric (``path``,
+    ``trajectory`` m; ``power <band>`` of ``path_power_cm2``, cm^2) the ``mean``, ``min``,
+    ``max`` and ``std`` (population) over the scored runs (None when none was)."""
+    groups: dict[tuple[str, str, str], list[RunResult]] = {}
+    for r in results:
+        groups.setdefault((r.faults, r.path, r.controller), []).append(r)
+    out = []
+    for (fault, path, controller), runs in groups.items():
+        good = [r for r in runs if r.ok]
+        values = {
+            "path": [r.metrics["path"] for r in good],
+            "trajectory": [r.metrics["trajectory"] for r in good],
+            **{f"power {b}": [r.metrics["path_power_cm2"][b] for r in good] for b in BANDS},
+        }
+        stats = {k: _stats(v) for k, v in values.items()}
+        out.append({
+            "faults": fault, "path": path, "path_set": set_of(path), "controller": controller,
+            "runs": len(runs), "ok": len(good), "seeds": [r.seed for r in runs],
+            "stats": stats,
+        })  # fmt: skip
+    return out
+
+
+def _stats(v: Sequence[float]) -> dict[str, float] | None:
+    if not v:
+        return None
+    return {"mean": float(np.mean(v)), "min": float(np.min(v)), "max": float(np.max(v)),
+            "std": float(np.std(v))}  # fmt: skip
+
+
+def _cell(stat: Mapping[str, float] | None, scale: float, fmt: str, spread: bool) -> str:
+    if stat is None:
+        return "failed"
+    mean = format(stat["mean"] * scale, fmt)
+    if not spread:
+        return mean
+    return f"{mean} ({format(stat['min'] * scale, fmt)}-{format(stat['max'] * scale, fmt)})"
+
+
 def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]) -> str:
-    """Table 2 per path and network condition: rows path / trajectory (cm), one column per
-    controller in the paper's order, plus hybrid / PD-comp when both ran."""
-    order = sorted(specs, key=lambda c: list(LABELS).index(c.kind) if c.kind in LABELS else 9)
+    """Table 2 per path set (tuning, held-out, shipped) and network condition: one row per
+    path x controller with the eq 33 RMSEs (cm) and the path error's power in each band of
+    :data:`revnm_tools.metrics.BANDS` (cm^2), each the mean over the HIL seeds and, with
+    more than one seed, (min-max) over them; on the hybrid row the ratios hybrid / PD with
+    compensation of the mean path and trajectory RMSEs, when both ran."""
+    order = _order(specs)
     by_kind = {c.kind: c.name for c in order}
     ratio = "hybrid" in by_kind and "pd_compensated" in by_kind
-    lookup = {(r.faults, r.path, r.controller): r for r in results}
+    stats = {(a["faults"], a["path"], a["controller"]): a for a in aggregate(results)}
+    seeds = sorted({r.seed for r in results if r.seed is not None})
+    spread = len(seeds) > 1
     lines: list[str] = []
     for fault in dict.fromkeys(r.faults for r in results):
-        for path in dict.fromkeys(r.path for r in results):
-            lines.append(f"**{path}** (network: {fault}), RMSE of eq 33\n")
-            head = ["RMSE", *(f"{c.label} (`{c.name}`)" for c in order)]
-            head += ["hybrid / PD-comp"] if ratio else []
+        for set_name, title in SET_TITLES.items():
+            paths = [p for p in dict.fromkeys(r.path for r in results) if set_of(p) == set_name]
+            if not paths:
+                continue
+            seeds_text = (
+                f"HIL seeds {', '.join(map(str, seeds))}: mean (min-max) over the seeds"
+                if spread
+                else f"HIL seed {seeds[0]}" if seeds else "the cab's runs"
+            )
+            lines.append(f"**{title}** (network: {fault}; {seeds_text}), "
+                         "RMSE of eq 33 and power of the signed path error\n")  # fmt: skip
+            head = ["path", "controller", "path RMSE, cm", "trajectory RMSE, cm",
+                    *(f"path error {b}, cm²" for b in BANDS)]  # fmt: skip
+            head += ["hybrid / PD-comp, path", "hybrid / PD-comp, trajectory"] if ratio else []
             lines.append("| " + " | ".join(head) + " |")
             lines.append("|" + "|".join("---" for _ in head) + "|")
-            for metric in ("path", "trajectory"):
-                row, values = [metric], {}
+            for path in paths:
                 for c in order:
-                    r = lookup.get((fault, path, c.name))
-                    if r is None or not r.ok:
-                        row.append("failed" if r is not None else "--")
+                    a = stats.get((fault, path, c.name))
+                    if a is None:
                         continue
-                    values[c.kind] = r.metrics[metric]
-                    row.append(f"{r.metrics[metric] * 100:.1f} cm")
-                if ratio:
-                    h, pc = values.get("hybrid"), values.get("pd_compensated")
-                    row.append(f"{h / pc:.2f}" if h is not None and pc else "--")
-                lines.append("| " + " | ".join(row) + " |")
+                    row = [path, f"{c.label} (`{c.name}`)"]
+                    note = "" if a["ok"] == a["runs"] else f" [{a['ok']}/{a['runs']} scored]"
+                    st = a["stats"]
+                    row.append(_cell(st["path"], 100.0, ".2f", spread) + note)
+                    row.append(_cell(st["trajectory"], 100.0, ".2f", spread))
+                    row += [_cell(st[f"power {b}"], 1.0, ".3g", spread) for b in BANDS]
+                    if ratio:
+                        row += [_ratio(stats, fault, path, by_kind, m) if c.kind == "hybrid"
+                                else "" for m in ("path", "trajectory")]  # fmt: skip
+                    lines.append("| " + " | ".join(row) + " |")
             lines.append("")
     return "\n".join(lines)
+
+
+def _ratio(
+    stats: Mapping[tuple[str, str, str], Mapping[str, Any]],
+    fault: str,
+    path: str,
+    by_kind: Mapping[str, str],
+    metric: str,
+) -> str:
+    """hybrid / PD-comp of the means of ``metric`` on one path ("--" when one has none)."""
+    h = (stats.get((fault, path, by_kind["hybrid"])) or {}).get("stats", {}).get(metric)
+    pc = (stats.get((fault, path, by_kind["pd_compensated"])) or {}).get("stats", {}).get(metric)
+    return f"{h['mean'] / pc['mean']:.2f}" if h and pc and pc["mean"] > 0 else "--"
 
 
 def _plots(
@@ -861,8 +1066,11 @@ def _plots(
 
     written: list[str] = []
     fault = "none" if any(r.faults == "none" for r in results) else results[0].faults
+    seeds = [r.seed for r in results if r.seed is not None]
+    seed = min(seeds) if seeds else None  # one seed's runs: the figures show one of each
     for path in dict.fromkeys(r.path for r in results):
-        runs = [r for r in results if r.path == path and r.faults == fault and r.ok]
+        runs = [r for r in results
+                if r.path == path and r.faults == fault and r.ok and r.seed == seed]  # fmt: skip
         if not runs:
             continue
         tels = {r.controller: read_telemetry(r.folder / "telemetry-0.csv") for r in runs}
@@ -937,7 +1145,50 @@ def _plots(
         fig.savefig(out / name, dpi=100)
         plt.close(fig)
         written.append(name)
+        if path_configs[path].get("kind") == "line":
+            written.append(_deviation_plot(runs, tels, ref, out, path, fault, ctx))
     return written
+
+
+def _deviation_plot(
+    runs: Sequence[RunResult],
+    tels: Mapping[str, np.ndarray],
+    ref: np.ndarray,
+    out: Path,
+    path: str,
+    fault: str,
+    ctx: MachineContext,
+) -> str:
+    """``deviation-<path>.png`` for a straight path: the error across the path (signed,
+    positive to the left of the direction of travel) and along it (measured minus reference
+    arc length: negative = behind), cm, against the measured tip's arc length along the path
+    (m), one line per controller; on equal axes the path is a thin strip."""
+    import matplotlib.pyplot as plt  # noqa: PLC0415 (only the evaluation draws)
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for r in runs:
+        tel = tels[r.controller]
+        keep = (tel["t"] >= r.metrics["t_start"]) & (tel["t"] <= r.metrics["t_end"])
+        p = ctx.kin.tip_position(_joint(tel[keep], "q", ctx.joints))
+        p_ref = np.stack([tel["p_refx"][keep], tel["p_refy"][keep]], -1).astype(float)
+        cross, arc = polyline_projection(p, ref)
+        _, arc_ref = polyline_projection(p_ref, ref)
+        label = f"{r.controller}: path {r.metrics['path'] * 100:.2f} cm"
+        axes[0].plot(arc, cross * 100.0, lw=1.1, label=label)
+        axes[1].plot(arc, (arc - arc_ref) * 100.0, lw=1.1, label=r.controller)
+    axes[0].set_ylabel("across the path, cm\n(+: left of travel)")
+    axes[1].set_ylabel("along the path, cm\n(+: ahead of the reference)")
+    axes[1].set_xlabel("arc length along the reference path, m")
+    for ax in axes:
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[0].set_title(f"{path} ({fault}): deviation against arc length")
+    fig.tight_layout()
+    name = f"deviation-{path}.png"
+    fig.savefig(out / name, dpi=100)
+    plt.close(fig)
+    return name
 
 
 def _versions() -> dict[str, str]:
@@ -973,6 +1224,12 @@ def write_report(
             "definition": "eq 33; see revnm_tools.evaluation module docstring",
             "path_step_s": PATH_STEP,
             "start_quanta": START_QUANTA,
+            "start_rule": "first row where any joint the reference moves has moved "
+            "start_quanta quanta; at least min(MIN_ROWS, half the task's rows) rows",
+            "min_rows": MIN_ROWS,
+            "power_bands_hz": BANDS,
+            "power_units": "cm^2 (signed cross-track error, Welch PSD integrated over the band)",
+            "spread": "min-max over the HIL seeds (report.json aggregate: also std)",
             "units": "m (RMSE), rad (joint_rmse), s (times)",
         },
         "controllers": {
@@ -988,13 +1245,15 @@ def write_report(
         "paths": {p: dict(path_configs[p]) for p in dict.fromkeys(r.path for r in results)},
         "scenarios": {f: scenarios.get(f) for f in dict.fromkeys(r.faults for r in results)},
         "daemon_configs": {
-            f"{r.faults}-{r.path}-{r.controller}": yaml.safe_load(
+            r.folder.name: yaml.safe_load(
                 (r.folder / "daemon.yaml").read_text()
             )
             for r in results
             if (r.folder / "daemon.yaml").exists()
         },
+        "path_sets": {k: list(v) for k, v in PATH_SETS.items()},
         "runs": [r.summary() for r in results],
+        "aggregate": aggregate(results),
         "figures": figures,
     }
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
@@ -1013,11 +1272,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--tuned-dir", type=Path, default=TUNED_DIR)
     parser.add_argument(
+        "--path-set",
+        choices=SET_NAMES,
+        default=None,
+        help="a named set of paths (revnm_tools.path_sets): tuning (the tuner's circles), "
+        "held_out (never tuned on), shipped (line, dig) or all (default, when no --paths)",
+    )
+    parser.add_argument(
         "--paths",
         nargs="+",
-        default=list(PATHS),
+        default=None,
         choices=list(PATHS),
-        help="evaluation paths (with --cab: placed in the machine's workspace)",
+        help="evaluation paths by name, any set (with --cab: placed in the machine's "
+        "workspace); with --path-set: added to the set",
     )
     parser.add_argument(
         "--faults",
@@ -1028,10 +1295,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--seed", type=int, default=0, help="HIL seed (noise, faults)")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=None,
+        help="several HIL seeds: every run once per seed; the table reports mean (min-max) "
+        "over them (default: --seed alone)",
+    )
     parser.add_argument("--jobs", type=int, default=1, help="sessions run at once")
     parser.add_argument("--out", type=Path, default=None, help="output folder")
     add_cab_arguments(parser)
     args = parser.parse_args(argv)
+    paths = select_paths(args.path_set, args.paths)
+    seeds = list(dict.fromkeys(args.seeds)) if args.seeds else [args.seed]
     try:
         ctx, cab = cab_from_arguments(parser, args)
         path_configs = paths_for(ctx, workspace=cab is not None)
@@ -1045,12 +1322,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"revnm-evaluate: note: {note}, not {ctx.machine.name}", file=sys.stderr)
     if cab is not None and args.faults != ["none"]:
         parser.error("--faults is the bench's: with --cab the network is the cab's")
+    if cab is not None and len(seeds) > 1:
+        parser.error("--seeds are the bench's HIL seeds: with --cab the noise is the cab's")
     out = args.out or Path(tempfile.mkdtemp(prefix="revnm-eval-"))
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
     results = asyncio.run(
-        run_matrix(specs, args.paths, args.faults, out, pacing=args.pacing, jobs=args.jobs,
-                   seed=args.seed, path_configs=path_configs, cab=cab, ctx=ctx)
+        run_matrix(specs, paths, args.faults, out, pacing=args.pacing, jobs=args.jobs,
+                   seeds=seeds, path_configs=path_configs, cab=cab, ctx=ctx)
     )  # fmt: skip
     command = sys.argv if argv is None else [sys.argv[0], *argv]
     arguments = {k: str(v) for k, v in vars(args).items()}
@@ -1058,8 +1337,17 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(table)
     print(f"report.json, table.md and figures in {out} ({time.monotonic() - started:.0f} s)")
-    complete = len(results) == len(specs) * len(args.paths) * (1 if cab else len(args.faults))
+    complete = len(results) == len(specs) * len(paths) * (
+        1 if cab else len(args.faults) * len(seeds)
+    )
     return 0 if complete and all(r.ok for r in results) else 1
+
+
+def select_paths(path_set: str | None, paths: Sequence[str] | None) -> list[str]:
+    """The paths of ``--path-set`` and ``--paths``: the set's, then the named ones it lacks;
+    neither given: every set (``all``)."""
+    chosen = list(paths_of(path_set)) if path_set else [] if paths else list(paths_of("all"))
+    return chosen + [p for p in dict.fromkeys(paths or ()) if p not in chosen]
 
 
 def add_cab_arguments(parser: argparse.ArgumentParser) -> None:

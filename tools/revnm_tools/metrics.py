@@ -29,6 +29,7 @@ What dx_hat is for a trained RevNM (:func:`revnm_tools.train.evaluate_eta`): the
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import matplotlib
@@ -121,22 +122,41 @@ def plot_eta_histograms(results: dict[str, EtaResult], path: str) -> None:
 # --------------------------------------------------------------------------- eq 33
 
 
-def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
-    """Distance (m) from each of ``points`` (n, 2) to the nearest point of ``polyline`` (m, 2),
-    segments included (not only its vertices)."""
+def polyline_projection(
+    points: np.ndarray, polyline: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(signed distance m, arc length m) of each of ``points`` (n, 2) to and along the nearest
+    point of ``polyline`` (m, 2), segments included. The distance is positive to the left of
+    the polyline's direction (the z of segment x offset), so it keeps its sign along a path
+    and a cross-track oscillation shows as one; the arc length is that of the nearest point,
+    from the polyline's first vertex."""
     points = np.asarray(points, float)
-    a, b = np.asarray(polyline[:-1], float), np.asarray(polyline[1:], float)
+    polyline = np.asarray(polyline, float)
     if len(polyline) == 1:
-        return np.linalg.norm(points - polyline[0], axis=1)
+        return np.linalg.norm(points - polyline[0], axis=1), np.zeros(len(points))
+    a, b = polyline[:-1], polyline[1:]
     ab = b - a
     length2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-    out = np.empty(len(points))
+    s0 = np.concatenate([[0.0], np.cumsum(np.sqrt(length2))])[:-1]
+    signed, arc = np.empty(len(points)), np.empty(len(points))
     for start in range(0, len(points), 256):  # chunks bound the (n, m, 2) temporary
         p = points[start : start + 256, None, :]
         s = np.clip(np.einsum("nmk,mk->nm", p - a, ab) / length2, 0.0, 1.0)
-        nearest = a + s[..., None] * ab
-        out[start : start + 256] = np.sqrt(np.min(np.sum((p - nearest) ** 2, axis=-1), axis=1))
-    return out
+        offset = p - (a + s[..., None] * ab)
+        k = np.argmin(np.sum(offset**2, axis=-1), axis=1)
+        rows = np.arange(len(k))
+        off = offset[rows, k]
+        cross = ab[k, 0] * off[:, 1] - ab[k, 1] * off[:, 0]
+        dist = np.linalg.norm(off, axis=1)
+        signed[start : start + 256] = np.where(cross < 0.0, -dist, dist)
+        arc[start : start + 256] = s0[k] + s[rows, k] * np.sqrt(length2[k])
+    return signed, arc
+
+
+def polyline_distance(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
+    """Distance (m) from each of ``points`` (n, 2) to the nearest point of ``polyline`` (m, 2),
+    segments included (not only its vertices)."""
+    return np.abs(polyline_projection(points, polyline)[0])
 
 
 def rmse_trajectory(p: np.ndarray, p_ref: np.ndarray) -> float:
@@ -152,3 +172,32 @@ def rmse_path(p: np.ndarray, path: np.ndarray) -> float:
     """Eq 33, path: sqrt(mean_t min_tau ||p_t - p_ref_tau||^2), m: each p_t (n, 2) against the
     nearest point of the reference path, the polyline ``path`` (m, 2), segments included."""
     return float(np.sqrt(np.mean(polyline_distance(p, path) ** 2)))
+
+
+# --------------------------------------------------------------------------- path error spectrum
+
+BANDS: dict[str, tuple[float, float]] = {"0.2-1 Hz": (0.2, 1.0), "1-3 Hz": (1.0, 3.0)}
+"""Frequency bands (Hz, [low, high)) of the path error's power: 0.2-1 Hz, the slow drift of
+the hydraulic response, and 1-3 Hz, where the boom and arm oscillate (issue 14)."""
+WELCH_SEGMENT = 10.0
+"""s per Welch segment (0.1 Hz resolution); a shorter series is one segment."""
+
+
+def band_powers(
+    x: np.ndarray, rate: float, bands: dict[str, tuple[float, float]] | None = None
+) -> dict[str, float]:
+    """Power of the signal ``x`` (any unit u, sampled at ``rate`` Hz) in each band, u^2: the
+    Welch power spectral density (Hann window, half-overlapping segments of
+    :data:`WELCH_SEGMENT` s or the whole series when shorter, mean removed per segment)
+    integrated over [low, high) Hz. A sine of amplitude A well inside a band puts A^2 / 2
+    there (Parseval); NaN for a series of fewer than 8 samples."""
+    from scipy.signal import welch  # noqa: PLC0415 (scipy: the tools' dependency, not the core's)
+
+    bands = BANDS if bands is None else bands
+    x = np.asarray(x, float)
+    if x.size < 8:
+        return dict.fromkeys(bands, math.nan)
+    nperseg = min(x.size, round(WELCH_SEGMENT * rate))
+    f, pxx = welch(x, fs=rate, window="hann", nperseg=nperseg, detrend="constant")
+    df = f[1] - f[0]
+    return {k: float(np.sum(pxx[(f >= lo) & (f < hi)]) * df) for k, (lo, hi) in bands.items()}
