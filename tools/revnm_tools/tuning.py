@@ -92,11 +92,13 @@ from revnm_tools.evaluation import (
     paths_for,
     run_one,
 )
+from revnm_tools.path_sets import PATH_SETS
 
-OBJECTIVE_PATHS: tuple[str, ...] = ("simulation_circle", "experiment_circle")
-"""Both circles of the paper: tuned on the simulation circle alone, the PD gains went up until
-the boom oscillated on the experiment circle (higher in the workspace, slower), 4-5 times the
-path error of the shipped gains there. The line and the dig pass stay held out."""
+OBJECTIVE_PATHS: tuple[str, ...] = PATH_SETS["tuning"]
+"""Both circles of the paper (the evaluation's tuning set, :mod:`revnm_tools.path_sets`: one
+definition): tuned on the simulation circle alone, the PD gains went up until the boom
+oscillated on the experiment circle (higher in the workspace, slower), 4-5 times the path
+error of the shipped gains there. The held-out set (and the shipped line and dig) stay unseen."""
 SOBOL_POINTS = 32
 """A power of two (Sobol balance properties); the rest of the budget refines."""
 FIRST_STEP = 0.125
