@@ -41,6 +41,11 @@ import numpy as np
 
 from revnm.config import ConfigError, Section
 from revnm.control._config import per_joint_pairs, per_joint_values
+from revnm.control.damping import (
+    PressureFeedback,
+    pressure_feedback_from_config,
+    residual_observer_from_config,
+)
 from revnm.control.estimation import Measurement
 from revnm.control.trajectory import Reference
 from revnm.kinematics import Kinematics
@@ -194,16 +199,29 @@ class PDController:
     component_names: tuple[str, ...] = ("proportional", "derivative", "feedforward")
     observation_names: tuple[str, ...] = ()
 
-    def __init__(self, gains: PDGains, direction: FloatArray) -> None:
+    def __init__(
+        self, gains: PDGains, direction: FloatArray, *, damping: PressureFeedback | None = None
+    ) -> None:
         self.gains = gains
         self.direction = np.asarray(direction, dtype=float)
+        self.set_damping(damping)
+
+    def set_damping(self, damping: PressureFeedback | None) -> None:
+        """Add (or, with None, remove) the dynamic pressure feedback of
+        :mod:`revnm.control.damping` on the valve side: component ``damping``. Not real-time."""
+        self.damping = damping if damping is not None and damping.active else None
+        names = type(self).component_names
+        self.component_names = (*names, "damping") if self.damping is not None else names
 
     @classmethod
     def from_machine(cls, machine: MachineDescription, gains: PDGains) -> PDController:
         return cls(gains, joint_directions(Kinematics.from_machine(machine)))
 
     def reset(self) -> None:
-        """Nothing to forget: the PD is static (the rate estimate lives in the measurement)."""
+        """Forget the damping filter; the PD itself is static (the rate estimate lives in the
+        measurement)."""
+        if self.damping is not None:
+            self.damping.reset()
 
     def _pd(self, ref: Reference, m: Measurement) -> dict[str, FloatArray]:
         g, d = self.gains, self.direction
@@ -224,11 +242,22 @@ class PDController:
         """Real-time path."""
         parts = self._pd(reference, measurement)
         v = parts["proportional"] + parts["derivative"] + parts["feedforward"]
-        return ControlOutput(self._output(v, parts), parts)
+        u = self._damped(self._output(v, parts), parts, measurement, dt)
+        return ControlOutput(u, parts)
 
     def _output(self, v: FloatArray, parts: dict[str, FloatArray]) -> FloatArray:
         """The command from the PD sum ``v`` (subclasses shape it, adding their parts)."""
         return v
+
+    def _damped(
+        self, u: FloatArray, parts: dict[str, FloatArray], m: Measurement, dt: float
+    ) -> FloatArray:
+        """``u`` plus the pressure feedback (valve side, after any dead-zone inverse: see
+        :mod:`revnm.control.damping`), when configured. Real-time path."""
+        if self.damping is None:
+            return u
+        parts["damping"] = d = self.damping.update(m.pressures, dt)
+        return u + d
 
 
 def smooth_dead_zone_inverse(
@@ -317,8 +346,9 @@ class DeadZoneCompensatedPD(PDController):
         params: DeadZoneParams,
         *,
         scale: float | FloatArray = 1.0,
+        damping: PressureFeedback | None = None,
     ) -> None:
-        super().__init__(gains, direction)
+        super().__init__(gains, direction, damping=damping)
         scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
         if np.any(~((scale >= 0.0) & (scale <= 1.0))):
             raise ValueError(f"scale must be in [0, 1], got {scale}")
@@ -390,7 +420,11 @@ def controller_from_config(
     (1/s, > 0.5, one number or per joint; default 0.7: on the reference the z terms carry only
     the model's own mismatch with the reference, which larger gains amplify), ``t_window``
     (samples), ``h_source`` (``reference`` or ``state``) and the limits of
-    :data:`HYBRID_LIMIT_KEYS` (:class:`~revnm.control.hybrid.HybridLimits`).
+    :data:`HYBRID_LIMIT_KEYS` (:class:`~revnm.control.hybrid.HybridLimits`). Damping
+    (:mod:`revnm.control.damping`, :data:`~revnm.control.damping.DAMPING_KEYS`; off by
+    default): ``pressure_gain`` (command per 100 bar, one number or per joint) and
+    ``pressure_cutoff`` (Hz, default 0.5) for every kind; ``disturbance_gain`` (u s/rad) and
+    ``disturbance_cutoff`` (Hz, default 1) for ``hybrid``.
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -406,9 +440,10 @@ def controller_from_config(
         per_joint_values(sec, "kff", joints, base.kff, ge=0.0),
     )
     direction = joint_directions(Kinematics.from_machine(machine))
+    damping = pressure_feedback_from_config(sec, machine, period=machine.sampling_period)
     if kind == "pd":
         sec.done()
-        return PDController(gains, direction)
+        return PDController(gains, direction, damping=damping)
     dz0, hw0 = _dead_zone_defaults(sec, machine, kind, measured)
     try:
         params = DeadZoneParams(
@@ -422,8 +457,8 @@ def controller_from_config(
     scale = per_joint_values(sec, "scale", joints, scale0, ge=0.0, le=1.0)
     if kind == "pd_compensated":
         sec.done()
-        return DeadZoneCompensatedPD(gains, direction, params, scale=scale)
-    return _hybrid_from_config(sec, machine, model, gains, direction, params, scale)
+        return DeadZoneCompensatedPD(gains, direction, params, scale=scale, damping=damping)
+    return _hybrid_from_config(sec, machine, model, gains, direction, params, scale, damping)
 
 
 def _dead_zone_defaults(
@@ -467,6 +502,7 @@ def _hybrid_from_config(
     direction: FloatArray,
     params: DeadZoneParams,
     scale: FloatArray,
+    damping: PressureFeedback | None,
 ) -> PDController:
     from revnm.control import hybrid  # noqa: PLC0415 (hybrid builds on this module)
 
@@ -485,6 +521,7 @@ def _hybrid_from_config(
         limits = hybrid.HybridLimits(**values, t_window=t_window, h_source=h_source)
     except ValueError as exc:
         raise sec.error("reject_margin", str(exc)) from None
+    observer = residual_observer_from_config(sec, machine, period=machine.sampling_period)
     sec.done()
     if model is None:
         raise sec.error("kind", "hybrid needs the RevNM model (the daemon's `model` key)")
@@ -498,6 +535,8 @@ def _hybrid_from_config(
             joints=joints,
             scale=scale,
             limits=limits,
+            damping=damping,
+            observer=observer,
         )
     except hybrid.ModelMismatchError as exc:
         source = getattr(model, "path", None)  # the daemon's model names its file

@@ -86,6 +86,7 @@ from revnm.control.controllers import (
     DeadZoneParams,
     PDGains,
 )
+from revnm.control.damping import PressureFeedback, ResidualObserver
 from revnm.control.estimation import DerivativeEstimator, Measurement
 from revnm.control.features import FeatureError, FeatureHistory, FeatureLayout
 from revnm.control.trajectory import Reference
@@ -271,8 +272,11 @@ class HybridController(DeadZoneCompensatedPD):
         joints: Sequence[str],
         scale: float | FloatArray = 0.0,
         limits: HybridLimits | None = None,
+        damping: PressureFeedback | None = None,
+        observer: ResidualObserver | None = None,
     ) -> None:
-        super().__init__(gains, direction, params, scale=scale)
+        self.observer = observer if observer is not None and observer.active else None
+        super().__init__(gains, direction, params, scale=scale, damping=damping)
         self.backstepping = backstepping
         self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)
         self.limits = limits or HybridLimits()
@@ -328,7 +332,18 @@ class HybridController(DeadZoneCompensatedPD):
 
     # --- control ---------------------------------------------------------------------------
 
+    def set_damping(self, damping: PressureFeedback | None) -> None:
+        """The pressure feedback (:meth:`PDController.set_damping`); with the disturbance
+        observer its component ``disturbance`` comes first. Not real-time."""
+        super().set_damping(damping)
+        if self.observer is not None:
+            names = self.component_names
+            self.component_names = (*names[:4], "disturbance", *names[4:])
+
     def reset(self) -> None:
+        super().reset()
+        if self.observer is not None:
+            self.observer.reset()
         self.history.reset()
         self.ref_history.reset()
         self._u_inv = np.zeros(len(self.joints))
@@ -367,7 +382,10 @@ class HybridController(DeadZoneCompensatedPD):
             self._in_fault = False
         parts["inversion"] = inversion
         v = parts["proportional"] + parts["derivative"] + parts["feedforward"] + inversion
-        u = self._output(v, parts)
+        if self.observer is not None:  # the model's unpredicted rate, fed back (damping.py)
+            parts["disturbance"] = w = self.direction * self.observer.update(residual, dt)
+            v = v + w
+        u = self._damped(self._output(v, parts), parts, m, dt)
         return ControlOutput(
             u,
             parts,
