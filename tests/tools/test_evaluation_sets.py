@@ -4,11 +4,13 @@ telemetry and synthetic sinusoids, no processes."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from revnm.control.derived import derive_defaults
 from revnm.control.trajectory import SIMULATION_CIRCLE
@@ -226,3 +228,31 @@ def test_the_table_splits_the_sets_and_reports_mean_and_spread_over_seeds() -> N
     st = agg[("grading", "hyb")]["stats"]["path"]
     assert st["std"] == pytest.approx(np.std([0.010, 0.012, 0.014]))
     assert agg[("grading", "hyb")]["seeds"] == [0, 1, 2]
+
+
+def test_end_to_end_a_short_stroke_over_two_seeds(tmp_path: Path) -> None:
+    """Real processes: the 2.35 s held-out stroke with the shipped PD gains under HIL seeds 0
+    and 1: both scored (the old rule refused such runs), the table's spread over the seeds,
+    every run in report.json, the straight path's deviation figure."""
+    controller = tmp_path / "pd.yaml"
+    controller.write_text(yaml.safe_dump({"name": "pd", "controller": tuning.BASES["pd"]}))
+    out = tmp_path / "out"
+    code = ev.main(["--controllers", str(controller), "--paths", "short_stroke",
+                    "--seeds", "0", "1", "--out", str(out)])  # fmt: skip
+    report = json.loads((out / "report.json").read_text())
+    assert code == 0, report["runs"]
+    runs = report["runs"]
+    assert [r["seed"] for r in runs] == [0, 1] and all(r["ok"] for r in runs), runs
+    assert {Path(r["folder"]).name for r in runs} == {"none-short_stroke-pd-seed0",
+                                                      "none-short_stroke-pd-seed1"}  # fmt: skip
+    for r in runs:
+        m = r["metrics"]
+        assert 23 <= m["rows"] <= 48 and r["path_set"] == "held_out"
+        assert 0.0 < m["path"] <= m["trajectory"] < 0.5
+        assert set(m["path_power_cm2"]) == {"0.2-1 Hz", "1-3 Hz"}
+    assert runs[0]["metrics"]["path"] != runs[1]["metrics"]["path"]  # the seeds' noise differs
+    (agg,) = report["aggregate"]
+    assert agg["seeds"] == [0, 1] and agg["ok"] == 2
+    table = (out / "table.md").read_text()
+    assert "**Held-out set" in table and "HIL seeds 0, 1: mean (min-max)" in table
+    assert (out / "deviation-short_stroke.png").stat().st_size > 1000

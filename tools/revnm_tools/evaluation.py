@@ -20,34 +20,58 @@ followed is rebuilt exactly (:func:`revnm.control.trajectory.with_approach` from
 measured on the first RUNNING row, the same approach limits), so a row's task time is
 ``tau - T_approach``; each reconstructed reference is checked against the telemetry's
 ``p_ref`` (to 1 mm) so a change of the daemon's planning cannot go unnoticed. From the task
-start, counting begins at the first row where the measured boom angle differs from its value
-at the task start (median of the first :data:`BASELINE_ROWS` task rows) by more than
-``N = `` :data:`START_QUANTA` inclinometer quanta (8 x 0.01 deg = 1.4 mrad: 4 noise standard
-deviations of the 0.02 deg sensor, so noise never starts it) -- this leaves out the
-swashplate start phase like the paper; if the boom never moves that much (a pure arm path),
-any joint counts. Counting ends with the last RUNNING row (the task finished: ``done``).
-After a hold (network trouble) the daemon re-plans; rows of a later RUNNING stint count only
-where their reference lies on the reference path (within 1 mm) -- rare, and reported as
-``holds``.
+start, counting begins at the first row where any joint the reference moves (by more than
+:data:`START_QUANTA` quanta over the task) differs from its value at the task start (median of
+the first :data:`BASELINE_ROWS` task rows) by more than ``N = `` :data:`START_QUANTA`
+inclinometer quanta (8 x 0.01 deg = 1.4 mrad: 4 noise standard deviations of the 0.02 deg
+sensor, so noise never starts it): the earliest such joint (:func:`counting_start`). This
+leaves out the swashplate start phase like the paper (which names the boom); on a grading
+stroke the boom barely moves and waiting for it lost 1.5 s, on a 2.5 s stroke 0.6-0.85 s.
+A run is scored from :func:`min_rows` counted rows on (:data:`MIN_ROWS`, or half the task's
+rows when fewer: a 2.35 s stroke from 23). Counting ends
+with the last RUNNING row (the task finished: ``done``). After a hold (network trouble) the
+daemon re-plans; rows of a later RUNNING stint count only where their reference lies on the
+reference path (within 1 mm) -- rare, and reported as ``holds``.
+
+Path error spectrum: the signed cross-track error (distance to the path, positive left of the
+direction of travel, :func:`revnm_tools.metrics.polyline_projection`) of the counted rows at
+20 Hz, its power in 0.2-1 Hz and 1-3 Hz (cm^2, :func:`revnm_tools.metrics.band_powers`):
+``path_power_cm2`` of a run.
+
+Path sets (:mod:`revnm_tools.path_sets`, ``--path-set tuning|held_out|shipped|all``, default
+all; ``--paths`` names any path, with a set: added to it): the tuning set is what the tuner's
+objective scores (the paper's circles), the held-out set eight paths of other kinds it never
+sees (grading stroke, wall, large slow circle, small fast circle, figure eight, two strokes
+near the joint rate limits, one of them 2.35 s, a second digging pass), the shipped set the
+line and dig of before. Table 2 reports each set in its own table.
+
+Seeds (``--seeds 0 1 2``; ``--seed N`` alone is one): every run once per HIL seed (noise and
+faults); the table gives per controller x path the mean over the seeds and (min-max) over them,
+report.json every run and (``aggregate``) mean, min, max and std per controller x path.
 
 Outputs (``--out DIR``): ``report.json`` (every number, the daemon configs and scenario used,
-the command line, versions), ``table.md`` (Table 2 per path), ``joints-<path>.png`` (reference
-and measured q per joint, error on a second axis), ``cartesian-<path>.png`` (reference path vs
-each controller), ``input-<path>.png`` (valve command u per joint, swashplate start phase
-shaded), and per run its folder with the telemetry, the HIL record and the daemon config.
+the command line, versions), ``table.md`` (Table 2 per path set: path and trajectory RMSE,
+the path error's band powers, the ratios hybrid / PD with compensation), ``joints-<path>.png``
+(reference and measured q per joint, error on a second axis), ``cartesian-<path>.png``
+(reference path vs each controller), ``input-<path>.png`` (valve command u per joint,
+swashplate start phase shaded), for a straight path ``deviation-<path>.png`` (the error across
+and along the path against arc length), all of the lowest seed; and per run its folder with
+the telemetry, the HIL record and the daemon config.
 
 On a machine (``--cab HOST:PORT``: the cab computer, or a ``revnm-hil`` somebody started):
 one revnm-daemon per run against that cab (``--listen`` where the cab sends its states),
 with the user's daemon config (``--base-config``, default the shipped one) patched for the
 run (task, controller, ``--machine``, ``--commissioning``); the same metrics from that
 daemon's telemetry (a real cab keeps no record); the paths of :func:`workspace_paths` (the
-paper's circles scaled and placed in the machine's soft-limit workspace, the line and the
-digging pass relative to them); an operator release ends the matrix with the runs done.
-Without ``--cab`` the bench runs the shipped 39 t on :data:`PATHS`, as published.
+paper's circles scaled and placed in the machine's soft-limit workspace, the line, the digging
+pass and the held-out set relative to them, the fast strokes timed from the commissioned joint
+rate limits); an operator release ends the matrix with the runs done. Without ``--cab`` the
+bench runs the shipped 39 t on :data:`PATHS`, as published.
 
 Usage:
-  tools/evaluate.py [--controllers pd pd_compensated hybrid] [--paths simulation_circle ...]
-                    [--faults none net5] [--pacing lockstep|realtime] [--out DIR] [--jobs 1]
+  tools/evaluate.py [--controllers pd pd_compensated hybrid] [--path-set held_out]
+                    [--paths simulation_circle ...] [--seeds 0 1 2] [--faults none net5]
+                    [--pacing lockstep|realtime] [--out DIR] [--jobs 1]
   revnm-evaluate --cab HOST:PORT --machine FILE [--listen HOST:PORT] [--base-config FILE]
                  [--commissioning FILE] [--controllers FILE ...] [--paths ...] [--out DIR]
 """
