@@ -40,6 +40,12 @@ def test_select_paths_by_set_and_by_name() -> None:
     assert ev.select_paths("tuning", ["grading"]) == [*path_sets.PATH_SETS["tuning"], "grading"]
 
 
+def test_seeds_are_the_benchs(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        ev.main(["--cab", "127.0.0.1:9", "--controllers", "pd", "--seeds", "0", "1"])
+    assert exc.value.code == 2 and "--seeds are the bench's" in capsys.readouterr().err
+
+
 def test_held_out_paths_are_varied_valid_and_inside_the_39t_workspace() -> None:
     ctx = ev.default_context()
     held = {k: ev.PATHS[k] for k in path_sets.PATH_SETS["held_out"]}
@@ -224,6 +230,9 @@ def test_the_table_splits_the_sets_and_reports_mean_and_spread_over_seeds() -> N
     assert cells[2:] == ["1.20 (1.00-1.40)", "3.60 (3.00-4.20)", "0.12 (0.1-0.14)",
                          "0.24 (0.2-0.28)", "0.55", "0.55"]  # fmt: skip
     assert "failed [0/1 scored]" in held_part
+    # under the table: the largest and mean ratio over the set's paths (wall: no hybrid score)
+    assert ("hybrid / PD-comp over 1 of 2 paths: path largest 0.55 (grading), mean 0.55; "
+            "trajectory largest 0.55 (grading), mean 0.55") in held_part  # fmt: skip
     agg = {(a["path"], a["controller"]): a for a in ev.aggregate(results)}
     st = agg[("grading", "hyb")]["stats"]["path"]
     assert st["std"] == pytest.approx(np.std([0.010, 0.012, 0.014]))

@@ -477,11 +477,11 @@ def counting_start(
     ctx = ctx or default_context()
     quantum = [ctx.angle_quantum[j] for j in ctx.joints]
     q_ref = np.asarray(q_ref, float)
-    moving = [
-        k
-        for k in range(len(ctx.joints))
-        if q_ref.size and np.ptp(q_ref[np.isfinite(q_ref[:, k]), k]) > START_QUANTA * quantum[k]
-    ]
+    moving = []
+    for k in range(len(ctx.joints)):
+        finite = q_ref[np.isfinite(q_ref[:, k]), k]
+        if finite.size and np.ptp(finite) > START_QUANTA * quantum[k]:
+            moving.append(k)
     starts = [motion_start(q[:, k], quantum[k]) for k in moving]
     starts = [x for x in starts if x is not None]
     return (min(starts) if starts else None), [ctx.joints[k] for k in moving]
@@ -1059,8 +1059,32 @@ def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]
                         row += [_ratio(stats, fault, path, by_kind, m) if c.kind == "hybrid"
                                 else "" for m in ("path", "trajectory")]  # fmt: skip
                     lines.append("| " + " | ".join(row) + " |")
+            if ratio:
+                lines.append("")
+                lines.append(_ratio_summary(stats, fault, paths, by_kind))
             lines.append("")
     return "\n".join(lines)
+
+
+def _ratio_summary(
+    stats: Mapping[tuple[str, str, str], Mapping[str, Any]],
+    fault: str,
+    paths: Sequence[str],
+    by_kind: Mapping[str, str],
+) -> str:
+    """One line under a set's table: the largest and the mean hybrid / PD-comp ratio over its
+    paths (path and trajectory), so "on every path" reads off the largest."""
+    parts = []
+    for metric in ("path", "trajectory"):
+        ratios = {p: _ratio(stats, fault, p, by_kind, metric) for p in paths}
+        known = {p: float(v) for p, v in ratios.items() if v != "--"}
+        if not known:
+            continue
+        worst = max(known, key=known.__getitem__)
+        parts.append(f"{metric} largest {known[worst]:.2f} ({worst}), mean "
+                     f"{np.mean(list(known.values())):.2f}")  # fmt: skip
+    n = sum(1 for p in paths if _ratio(stats, fault, p, by_kind, "path") != "--")
+    return f"hybrid / PD-comp over {n} of {len(paths)} paths: " + "; ".join(parts or ["--"])
 
 
 def _ratio(
