@@ -77,6 +77,7 @@ from revnm.control.trajectory import (
     Reference,
     Trajectory,
     resume_plan,
+    sample_time_scaled,
     task_from_config,
     with_approach,
 )
@@ -203,6 +204,7 @@ class ControlLoop:
         self.clock = clock or TrajectoryClock(max_step=5 * machine.sampling_period)
         self.settings = settings or LoopSettings(ApproachLimits.default(n))
         self.plan: Trajectory | None = None
+        self._last_ref: tuple[Trajectory | None, float, FloatArray] = (None, 0.0, np.zeros(n))
         self._t_last: float | None = None
         self.stage_timer: StageTimer | None = None
         self.clock.pause(PauseReason.NOT_RUNNING)
@@ -370,7 +372,7 @@ class ControlLoop:
         if not was_running:
             self._enter_running(m)
         assert self.plan is not None  # made on entering RUNNING
-        lead = self.plan.sample(self.clock.tau).q - m.q  # where the reference stands now
+        lead = self._q_ref(self.clock.tau) - m.q  # where the reference stands now
         start = self.start_logic.update(m.t, m.u_applied, m.qd, lead)
         stopped = (
             StartTimeout(start.time_in_phase)
@@ -384,7 +386,8 @@ class ControlLoop:
             return self._result(m, transitions, issues, start=start)
 
         tau = self.clock.update(m.t, start.clock_cap)
-        reference = self.plan.sample(tau).time_scaled(self.clock.rate, self.clock.rate_dot)
+        reference = sample_time_scaled(self.plan, tau, self.clock.rate, self.clock.rate_dot)
+        self._last_ref = (self.plan, tau, reference.q)  # the next tick's lead starts here
         if mark is not None:
             mark("reference")
         output = self.controller.update(reference, m, dt, hold_integrators=start.hold_integrators)
@@ -404,6 +407,15 @@ class ControlLoop:
         return result
 
     # --- internals --------------------------------------------------------------------------
+
+    def _q_ref(self, tau: float) -> FloatArray:
+        """The plan's angles at ``tau`` (rad): the last tick's reference when it was sampled
+        there (the clock has not moved since; time scaling leaves q alone), else sampled.
+        Real-time path."""
+        plan, at, q = self._last_ref
+        if plan is self.plan and at == tau:
+            return q
+        return self.plan.sample(tau).q
 
     def _after(self, transition: Transition) -> None:
         if transition.left(State.RUNNING):

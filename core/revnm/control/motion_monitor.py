@@ -39,6 +39,7 @@ built only when a check fails).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -111,50 +112,79 @@ class MotionMonitor:
     def reset(self) -> None:
         """Forget the history (on entering RUNNING: a new start or a resume)."""
         n = len(self.joints)
-        self._error_since = np.full(n, np.nan)
-        self._stall_since = np.full(n, np.nan)
-        self._hard_since = np.full(n, np.nan)
+        # per joint, the sample time each run began (NaN: inactive); floats for the scalar loop
+        self._error_since = [math.nan] * n
+        self._stall_since = [math.nan] * n
+        self._hard_since = [math.nan] * n
 
     def update(
         self, t: float, lead: FloatArray, start: StartStatus, u_applied: FloatArray
     ) -> MotionFault | None:
         """One RUNNING tick at sample time t (s): the reference's lead q_ref - q (rad), the
-        start logic's status of this tick and the cab's applied command. Real-time path."""
+        start logic's status of this tick and the cab's applied command. Real-time path
+        (per joint in Python floats: the same comparisons and differences as on arrays)."""
         lim = self.limits
-        error = np.abs(np.asarray(lead, dtype=float))
-        large = error > lim.max_error
-        stalled = start.waiting & (start.phase is StartPhase.FOLLOWING)
-        hard = stalled & (np.abs(np.asarray(u_applied, dtype=float)) >= lim.hard_command)
-        error_for = _run_length(self._error_since, large, t)
-        stall_for = _run_length(self._stall_since, stalled, t)
-        hard_for = _run_length(self._hard_since, hard, t)
-        peaks = self.peaks
-        np.fmax(peaks["error"], error, out=peaks["error"])
-        np.fmax(peaks["stall"], stall_for, out=peaks["stall"])  # fmax: NaN (inactive) ignored
-        np.fmax(peaks["hard_stall"], hard_for, out=peaks["hard_stall"])
-        if np.any(error_for >= lim.error_time):  # NaN (inactive) compares False
-            j = int(np.nanargmax(error_for))
+        following = start.phase is StartPhase.FOLLOWING
+        error = [abs(x) for x in np.asarray(lead, dtype=float).tolist()]
+        u_abs = [abs(x) for x in np.asarray(u_applied, dtype=float).tolist()]
+        waiting = (
+            np.asarray(start.waiting, dtype=bool).tolist() if following else [False] * len(error)
+        )
+        error_for, stall_for, hard_for = [], [], []
+        peak_error, peak_stall, peak_hard = (
+            self.peaks["error"],
+            self.peaks["stall"],
+            self.peaks["hard_stall"],
+        )
+        for i, (e, stalled, ua) in enumerate(zip(error, waiting, u_abs, strict=True)):
+            ef = _run_length(self._error_since, i, e > lim.max_error, t)
+            sf = _run_length(self._stall_since, i, stalled, t)
+            hf = _run_length(self._hard_since, i, stalled and ua >= lim.hard_command, t)
+            error_for.append(ef)
+            stall_for.append(sf)
+            hard_for.append(hf)
+            # np.fmax: a NaN (inactive) never replaces a peak
+            if e > peak_error[i] or math.isnan(peak_error[i]):
+                peak_error[i] = e
+            if sf > peak_stall[i] or math.isnan(peak_stall[i]):
+                peak_stall[i] = sf
+            if hf > peak_hard[i] or math.isnan(peak_hard[i]):
+                peak_hard[i] = hf
+        j = _first_max_at_least(error_for, lim.error_time)
+        if j is not None:
             return MotionFault(
                 f"{self.joints[j]} tracking error {float(lead[j]):+.3f} rad beyond "
-                f"{lim.max_error} rad for {float(error_for[j]):.2f} s"
+                f"{lim.max_error} rad for {error_for[j]:.2f} s"
             )
-        if np.any(hard_for >= lim.hard_stall_time):
-            j = int(np.nanargmax(hard_for))
+        j = _first_max_at_least(hard_for, lim.hard_stall_time)
+        if j is not None:
             return MotionFault(
                 f"{self.joints[j]} commanded at |u| >= {lim.hard_command} but not moving for "
-                f"{float(hard_for[j]):.2f} s"
+                f"{hard_for[j]:.2f} s"
             )
-        if np.any(stall_for >= lim.stall_time):
-            j = int(np.nanargmax(stall_for))
+        j = _first_max_at_least(stall_for, lim.stall_time)
+        if j is not None:
             return MotionFault(
-                f"{self.joints[j]} commanded but not moving for {float(stall_for[j]):.2f} s"
+                f"{self.joints[j]} commanded but not moving for {stall_for[j]:.2f} s"
             )
         return None
 
 
-def _run_length(since: FloatArray, active: FloatArray, t: float) -> FloatArray:
-    """Update `since` in place (the sample time each active run began, NaN when inactive)
-    and return how long each run has lasted at t, s (NaN when inactive)."""
-    since[~active] = np.nan
-    since[active & np.isnan(since)] = t
-    return t - since
+def _first_max_at_least(values: list[float], limit: float) -> int | None:
+    """The index of the largest of ``values`` (NaN: inactive, ignored; the first of equal
+    ones, as np.nanargmax) when any is >= ``limit``, else None."""
+    best = None
+    for i, v in enumerate(values):
+        if v >= limit and (best is None or v > values[best]):  # NaN compares False
+            best = i
+    return best
+
+
+def _run_length(since: list[float], i: int, active: bool, t: float) -> float:
+    """Update ``since[i]`` (the sample time joint i's run began, NaN when inactive) and return
+    how long that run has lasted at t, s (NaN when inactive)."""
+    if not active:
+        since[i] = math.nan
+    elif math.isnan(since[i]):
+        since[i] = t
+    return t - since[i]

@@ -151,6 +151,10 @@ class StartLogic:
         self._low = dz[:, 0] - self.config.command_margin
         self._high = dz[:, 1] + self.config.command_margin
         self.direction = np.asarray(direction, dtype=float)
+        # per joint (low, high, direction) as Python floats for update's scalar loop
+        self._joints = tuple(
+            zip(self._low.tolist(), self._high.tolist(), self.direction.tolist(), strict=True)
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -170,26 +174,34 @@ class StartLogic:
         rates (rad/s) and the reference's lead q_ref - q (rad; None: treated as beyond
         ``max_lead``). Real-time path."""
         cfg = self.config
-        u = np.asarray(u_applied, dtype=float)
-        commanded = (u > self._high) | (u < self._low)
-        moving = self.direction * np.sign(u) * np.asarray(qd, dtype=float) > cfg.rate_threshold
-        waiting = commanded & ~moving
+        threshold = cfg.rate_threshold
+        # per joint in Python floats: the array formulas (u > high) | (u < low) and
+        # direction * sign(u) * qd > rate_threshold, without a numpy call per operation
+        commanded, waiting = [], []
+        u_list = np.asarray(u_applied, dtype=float).tolist()
+        qd_list = np.asarray(qd, dtype=float).tolist()
+        for ui, rate, (low, high, direction) in zip(u_list, qd_list, self._joints, strict=True):
+            on = ui > high or ui < low
+            sign = 1.0 if ui > 0.0 else -1.0 if ui < 0.0 else ui  # np.sign (0 and NaN kept)
+            commanded.append(on)
+            waiting.append(on and not direction * sign * rate > threshold)
+        any_commanded, any_waiting = any(commanded), any(waiting)
         if self._since is None:
             self._since = t
         phase, timed_out = self._phase, False
 
         if phase is StartPhase.AT_REST:
-            if commanded.any():
-                phase = StartPhase.STARTING if waiting.any() else StartPhase.FOLLOWING
+            if any_commanded:
+                phase = StartPhase.STARTING if any_waiting else StartPhase.FOLLOWING
         elif phase is StartPhase.STARTING:
-            if not commanded.any():
+            if not any_commanded:
                 phase = StartPhase.AT_REST
-            elif not waiting.any():
+            elif not any_waiting:
                 phase = StartPhase.FOLLOWING
             elif t - self._since > cfg.timeout:
                 phase, timed_out = StartPhase.FAULT, True
         elif phase is StartPhase.FOLLOWING:
-            if commanded.any():
+            if any_commanded:
                 self._quiet_since = None
             else:
                 self._quiet_since = t if self._quiet_since is None else self._quiet_since
@@ -201,8 +213,10 @@ class StartLogic:
                 self._since = t
             self._phase, self._quiet_since = phase, None
         if phase is StartPhase.STARTING:
-            led = lead is not None and bool(
-                np.all(np.abs(np.asarray(lead, dtype=float)[waiting]) < cfg.max_lead)
+            led = lead is not None and all(
+                abs(x) < cfg.max_lead
+                for x, w in zip(np.asarray(lead, dtype=float).tolist(), waiting, strict=True)
+                if w
             )
             cap = 1.0 if led else cfg.creep_rate
         else:
@@ -212,6 +226,6 @@ class StartLogic:
             time_in_phase=t - self._since,
             clock_cap=cap,
             hold_integrators=phase in (StartPhase.STARTING, StartPhase.FAULT),
-            waiting=waiting,
+            waiting=np.array(waiting, dtype=bool),
             timed_out=timed_out,
         )

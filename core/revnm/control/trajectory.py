@@ -25,9 +25,13 @@ derivatives (:func:`joint_reference_from_tip`): the tip velocity through the tip
 higher derivatives by differentiating the planar two-link chain analytically. Arm-tip
 positions are m relative to the boom foot, x forward, y up; angles rad.
 
-Everything here is pure (no clock, no IO). ``sample`` runs every tick (real-time path: a few
-dozen small numpy operations, no allocation beyond small arrays); building and checking a task
-(:func:`check_trajectory`, :func:`task_from_config`, :func:`plan_approach`) are not real-time.
+Everything here is pure (no clock, no IO). ``sample`` runs every tick (real-time path). Each
+task of this module evaluates in Python floats (``_floats``: the same IEEE operations, in
+the same order, as the array formulas in the docstrings, so the result is bit for bit that of
+numpy on the (2,) arrays, at a fraction of the cost of a numpy call per operation) and builds
+the :class:`Reference`'s arrays once at the end; :func:`sample_time_scaled` does the clock's
+time scaling in the same pass. Building and checking a task (:func:`check_trajectory`,
+:func:`task_from_config`, :func:`plan_approach`) are not real-time.
 """
 
 from __future__ import annotations
@@ -67,6 +71,7 @@ __all__ = [
     "joint_reference_from_tip",
     "plan_approach",
     "resume_plan",
+    "sample_time_scaled",
     "simulation_circle",
     "task_from_config",
     "with_approach",
@@ -161,6 +166,70 @@ class Trajectory(Protocol):
     def sample(self, t: float) -> Reference: ...
 
 
+Floats = tuple[float, ...]
+Sample = tuple[Floats, Floats, Floats, Floats, Floats | None, Floats | None]
+"""A reference in Python floats: (q, qd, qdd, qddd, p, pd), each a tuple per joint (p, pd:
+(x, y) or None). The real-time form the tasks of this module compute (``_floats``)."""
+
+
+def _floats(traj: Trajectory, t: float) -> Sample:
+    """``traj`` at ``t`` in Python floats: its own float path, or its :meth:`sample` (a
+    trajectory from elsewhere) converted. Real-time path."""
+    fast = getattr(traj, "_floats", None)
+    if fast is not None:
+        return fast(t)
+    ref = traj.sample(t)
+    return (
+        tuple(ref.q.tolist()),
+        tuple(ref.qd.tolist()),
+        tuple(ref.qdd.tolist()),
+        tuple(ref.qddd.tolist()),
+        None if ref.p is None else tuple(np.asarray(ref.p, float).tolist()),
+        None if ref.pd is None else tuple(np.asarray(ref.pd, float).tolist()),
+    )
+
+
+def _reference(f: Sample) -> Reference:
+    """The :class:`Reference` of a float sample (its arrays built once). Real-time path."""
+    q, qd, qdd, qddd, p, pd = f
+    return Reference(
+        np.array(q),
+        np.array(qd),
+        np.array(qdd),
+        np.array(qddd),
+        None if p is None else np.array(p),
+        None if pd is None else np.array(pd),
+    )
+
+
+def sample_time_scaled(traj: Trajectory, t: float, rate: float, rate_dot: float) -> Reference:
+    """``traj.sample(t).time_scaled(rate, rate_dot)`` (:meth:`Reference.time_scaled`) in one
+    pass of float arithmetic, bit for bit the same. Real-time path (the loop's reference)."""
+    q, qd, qdd, qddd, p, pd = _floats(traj, t)
+    if not (rate == 1.0 and rate_dot == 0.0):
+        r, rd = float(rate), float(rate_dot)
+        r2, r3, k = r * r, r * r * r, 3.0 * r * rd
+        qd, qdd, qddd = (
+            tuple(v * r for v in qd),
+            tuple(a * r2 + v * rd for a, v in zip(qdd, qd, strict=True)),
+            tuple(j * r3 + a * k for j, a in zip(qddd, qdd, strict=True)),
+        )
+        pd = None if pd is None else tuple(v * r for v in pd)
+    return _reference((q, qd, qdd, qddd, p, pd))
+
+
+def _tip_floats(l1: float, l2: float, q: Floats, qd: Floats) -> tuple[Floats, Floats]:
+    """(p, pd) of a two-link chain: :meth:`Kinematics.tip_position` in floats (the same sums in
+    the same order) and ``tip_jacobian(q) @ qd`` (the Jacobian in floats, the product by
+    numpy's matmul, as there: it may fuse multiply and add)."""
+    a1, a2 = q[0], q[0] + q[1]  # absolute angles (cumsum)
+    c1, c2, s1, s2 = math.cos(a1), math.cos(a2), math.sin(a1), math.sin(a2)
+    # the Jacobian's columns: reverse cumulative sums of -l sin, l cos
+    dx1, dx2, dy1, dy2 = -l1 * s1, -l2 * s2, l1 * c1, l2 * c2
+    jacobian = np.array(((dx2 + dx1, dx2), (dy2 + dy1, dy2)))
+    return (l1 * c1 + l2 * c2, l1 * s1 + l2 * s2), tuple((jacobian @ np.array(qd)).tolist())
+
+
 # --- arm tip -> joints -------------------------------------------------------------------
 
 
@@ -181,7 +250,15 @@ def joint_reference_from_tip(
     arm's stroke). Raises ValueError out of reach. Real-time path.
     """
     l1, l2 = float(kin.link_length[0]), float(kin.link_length[1])
-    x, y = float(p[0]), float(p[1])
+    tip = tuple(map(float, p)), tuple(map(float, pd)), tuple(map(float, pdd))
+    return _reference(_joints_from_tip(l1, l2, *tip, tuple(map(float, pddd))))
+
+
+def _joints_from_tip(
+    l1: float, l2: float, p: Floats, pd: Floats, pdd: Floats, pddd: Floats
+) -> Sample:
+    """:func:`joint_reference_from_tip` in floats (link lengths l1, l2 m). Real-time path."""
+    x, y = p[0], p[1]
     # elbow-down inverse kinematics, as Kinematics.inverse_kinematics, in scalar arithmetic
     # (this runs every tick; the tests check that both agree)
     cos_q2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
@@ -200,34 +277,41 @@ def joint_reference_from_tip(
     def solve(bx: float, by: float) -> tuple[float, float]:
         return (a11 * bx - a01 * by) / det, (a00 * by - a10 * bx) / det
 
-    w1, w2 = solve(float(pd[0]), float(pd[1]))
+    w1, w2 = solve(pd[0], pd[1])
     b = (
-        float(pdd[0]) + l1 * w1 * w1 * c1 + l2 * w2 * w2 * c2,
-        float(pdd[1]) + l1 * w1 * w1 * s1 + l2 * w2 * w2 * s2,
+        pdd[0] + l1 * w1 * w1 * c1 + l2 * w2 * w2 * c2,
+        pdd[1] + l1 * w1 * w1 * s1 + l2 * w2 * w2 * s2,
     )
     al1, al2 = solve(*b)
     k1, k2 = 3.0 * w1 * al1, 3.0 * w2 * al2
     j1, j2 = w1**3, w2**3
     b = (
-        float(pddd[0]) + l1 * (k1 * c1 - j1 * s1) + l2 * (k2 * c2 - j2 * s2),
-        float(pddd[1]) + l1 * (k1 * s1 + j1 * c1) + l2 * (k2 * s2 + j2 * c2),
+        pddd[0] + l1 * (k1 * c1 - j1 * s1) + l2 * (k2 * c2 - j2 * s2),
+        pddd[1] + l1 * (k1 * s1 + j1 * c1) + l2 * (k2 * s2 + j2 * c2),
     )
     je1, je2 = solve(*b)
-    return Reference(
-        q=np.array([q1, q2]),
-        qd=np.array([w1, w2 - w1]),
-        qdd=np.array([al1, al2 - al1]),
-        qddd=np.array([je1, je2 - je1]),
-        p=np.array(p, dtype=float),
-        pd=np.array(pd, dtype=float),
-    )
+    return (q1, q2), (w1, w2 - w1), (al1, al2 - al1), (je1, je2 - je1), p, pd
 
 
 def _with_tip(
     kin: Kinematics, q: FloatArray, qd: FloatArray, qdd: FloatArray, qddd: FloatArray
 ) -> Reference:
     """A joint-space reference with the arm tip filled in by forward kinematics."""
-    return Reference(q, qd, qdd, qddd, kin.tip_position(q), kin.tip_jacobian(q) @ qd)
+    return _reference(
+        _with_tip_floats(kin, *(tuple(np.asarray(a, float).tolist()) for a in (q, qd, qdd, qddd)))
+    )
+
+
+def _with_tip_floats(kin: Kinematics, q: Floats, qd: Floats, qdd: Floats, qddd: Floats) -> Sample:
+    """:func:`_with_tip` in floats (two links; other chains through numpy). Real-time path."""
+    lengths = kin.link_length
+    if len(q) == 2 and lengths.size == 2:
+        p, pd = _tip_floats(float(lengths[0]), float(lengths[1]), q, qd)
+    else:
+        qa = np.array(q)
+        p = tuple(kin.tip_position(qa).tolist())
+        pd = tuple((kin.tip_jacobian(qa) @ np.array(qd)).tolist())
+    return q, qd, qdd, qddd, p, pd
 
 
 # --- smooth primitives -------------------------------------------------------------------
@@ -252,6 +336,7 @@ def _smoothstep5(x: float) -> tuple[float, float, float, float]:
     )
 
 
+_ZERO2 = (0.0, 0.0)
 SMOOTHSTEP_PEAK_RATE = 1.875
 SMOOTHSTEP_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
 
@@ -344,9 +429,17 @@ class _CartesianTask:
     def tip(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         raise NotImplementedError
 
+    def tip_floats(self, t: float) -> tuple[Floats, Floats, Floats, Floats]:
+        """:meth:`tip` in floats (subclasses with a float form override it)."""
+        return tuple(tuple(np.asarray(a, float).tolist()) for a in self.tip(t))  # type: ignore[return-value]
+
+    def _floats(self, t: float) -> Sample:
+        lengths = self.kin.link_length
+        return _joints_from_tip(float(lengths[0]), float(lengths[1]), *self.tip_floats(t))
+
     def sample(self, t: float) -> Reference:
         """Real-time path."""
-        return joint_reference_from_tip(self.kin, *self.tip(t))
+        return _reference(self._floats(t))
 
     @property
     def start_q(self) -> FloatArray:
@@ -391,20 +484,23 @@ class CircleTask(_CartesianTask):
         return min(self.duration, self.period)
 
     def tip(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        finished = t >= self.duration
-        t = min(max(t, 0.0), self.duration)
+        return tuple(np.array(a) for a in self.tip_floats(t))  # type: ignore[return-value]
+
+    def tip_floats(self, t: float) -> tuple[Floats, Floats, Floats, Floats]:
+        duration = self.duration
+        finished = t >= duration
+        t = min(max(t, 0.0), duration)
         w, r = self.angular_rate, self.radius
         theta = w * t + self.phase
         c, s = math.cos(theta), math.sin(theta)
-        p = np.array([self.center[0] + r * c, self.center[1] + r * s])
+        p = (self.center[0] + r * c, self.center[1] + r * s)
         if finished:  # stand still where the last lap ended
-            zero = np.zeros(2)
-            return p, zero, zero, zero
+            return p, _ZERO2, _ZERO2, _ZERO2
         return (
             p,
-            np.array([-r * w * s, r * w * c]),
-            np.array([-r * w * w * c, -r * w * w * s]),
-            np.array([r * w**3 * s, -r * w**3 * c]),
+            (-r * w * s, r * w * c),
+            (-r * w * w * c, -r * w * w * s),
+            (r * w**3 * s, -r * w**3 * c),
         )
 
 
@@ -444,11 +540,20 @@ class LineTask(_CartesianTask):
         return self.line_duration
 
     def tip(self, t: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        a, b = np.asarray(self.start, float), np.asarray(self.end, float)
+        return tuple(np.array(a) for a in self.tip_floats(t))  # type: ignore[return-value]
+
+    def tip_floats(self, t: float) -> tuple[Floats, Floats, Floats, Floats]:
+        a = (float(self.start[0]), float(self.start[1]))
         big_t = self.line_duration
         s, s1, s2, s3 = _smoothstep5(t / big_t)
-        d = b - a
-        return a + d * s, d * (s1 / big_t), d * (s2 / big_t**2), d * (s3 / big_t**3)
+        d = (float(self.end[0]) - a[0], float(self.end[1]) - a[1])
+        k1, k2, k3 = s1 / big_t, s2 / big_t**2, s3 / big_t**3
+        return (
+            (a[0] + d[0] * s, a[1] + d[1] * s),
+            (d[0] * k1, d[1] * k1),
+            (d[0] * k2, d[1] * k2),
+            (d[0] * k3, d[1] * k3),
+        )
 
 
 @dataclass(frozen=True)
@@ -512,9 +617,13 @@ class JointSplineTask:
     def start_q(self) -> FloatArray:
         return self.spline.values[0].copy()
 
+    def _floats(self, t: float) -> Sample:
+        parts = (tuple(a.tolist()) for a in self.spline.evaluate(t))
+        return _with_tip_floats(self.kin, *parts)
+
     def sample(self, t: float) -> Reference:
         """Real-time path."""
-        return _with_tip(self.kin, *self.spline.evaluate(t))
+        return _reference(self._floats(t))
 
 
 def _spline_from_zero(times: SequenceABC[float], points: FloatArray) -> ClampedCubicSpline:
@@ -553,17 +662,27 @@ class QuinticApproach:
     def start_q(self) -> FloatArray:
         return np.array(self.q0, dtype=float)
 
+    def _floats(self, t: float) -> Sample:
+        big_t = self.approach_duration
+        q1 = tuple(np.asarray(self.q1, float).tolist())
+        if big_t <= 0.0:  # a zero-length approach: already there
+            zero = (0.0,) * len(q1)
+            return _with_tip_floats(self.kin, q1, zero, zero, zero)
+        s, s1, s2, s3 = _smoothstep5(t / big_t)
+        q0 = tuple(np.asarray(self.q0, float).tolist())
+        d = tuple(b - a for a, b in zip(q0, q1, strict=True))
+        k1, k2, k3 = s1 / big_t, s2 / big_t**2, s3 / big_t**3
+        return _with_tip_floats(
+            self.kin,
+            tuple(a + di * s for a, di in zip(q0, d, strict=True)),
+            tuple(di * k1 for di in d),
+            tuple(di * k2 for di in d),
+            tuple(di * k3 for di in d),
+        )
+
     def sample(self, t: float) -> Reference:
         """Real-time path."""
-        big_t = self.approach_duration
-        if big_t <= 0.0:  # a zero-length approach: already there
-            zero = np.zeros_like(np.asarray(self.q1, float))
-            return _with_tip(self.kin, np.array(self.q1, float), zero, zero, zero)
-        s, s1, s2, s3 = _smoothstep5(t / big_t)
-        d = np.asarray(self.q1, float) - np.asarray(self.q0, float)
-        return _with_tip(
-            self.kin, self.q0 + d * s, d * (s1 / big_t), d * (s2 / big_t**2), d * (s3 / big_t**3)
-        )
+        return _reference(self._floats(t))
 
 
 @dataclass(frozen=True)
@@ -688,20 +807,25 @@ class Ramped:
         sig, sig1, sig2, _ = _smoothstep5(x)
         return s, sig, -sig1 / t_out, sig2 / t_out**2
 
+    def _floats(self, t: float) -> Sample:
+        s, s1, s2, s3 = self.warp(t)
+        f = _floats(self.task, s)
+        if s1 == 1.0 and s2 == 0.0 and s3 == 0.0:
+            return f
+        q, qd, qdd, qddd, p, pd = f
+        k2, k3, k = s1 * s1, s1 * s1 * s1, 3.0 * s1 * s2
+        return (
+            q,
+            tuple(v * s1 for v in qd),
+            tuple(a * k2 + v * s2 for a, v in zip(qdd, qd, strict=True)),
+            tuple(j * k3 + a * k + v * s3 for j, a, v in zip(qddd, qdd, qd, strict=True)),
+            p,
+            None if pd is None else tuple(v * s1 for v in pd),
+        )
+
     def sample(self, t: float) -> Reference:
         """Real-time path."""
-        s, s1, s2, s3 = self.warp(t)
-        ref = self.task.sample(s)
-        if s1 == 1.0 and s2 == 0.0 and s3 == 0.0:
-            return ref
-        return Reference(
-            q=ref.q,
-            qd=ref.qd * s1,
-            qdd=ref.qdd * (s1 * s1) + ref.qd * s2,
-            qddd=ref.qddd * (s1 * s1 * s1) + ref.qdd * (3.0 * s1 * s2) + ref.qd * s3,
-            p=ref.p,
-            pd=None if ref.pd is None else ref.pd * s1,
-        )
+        return _reference(self._floats(t))
 
 
 @dataclass(frozen=True)
@@ -725,9 +849,12 @@ class TimeShifted:
     def start_q(self) -> FloatArray:
         return self.task.sample(self.offset).q
 
+    def _floats(self, t: float) -> Sample:
+        return _floats(self.task, t + self.offset)
+
     def sample(self, t: float) -> Reference:
         """Real-time path."""
-        return self.task.sample(t + self.offset)
+        return _reference(self._floats(t))
 
 
 @dataclass(frozen=True)
@@ -765,9 +892,13 @@ class Sequence:
         i = max(bisect.bisect_right(self._starts, t) - 1, 0)
         return i, t - self._starts[i]
 
-    def sample(self, t: float) -> Reference:
+    def _floats(self, t: float) -> Sample:
         i, local = self.segment_at(t)
-        return self.segments[i].sample(local)
+        return _floats(self.segments[i], local)
+
+    def sample(self, t: float) -> Reference:
+        """Real-time path."""
+        return _reference(self._floats(t))
 
 
 def with_approach(
