@@ -11,6 +11,7 @@ returned as its diagonal (shape ``(..., n)``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,6 +90,34 @@ class Kinematics:
             self.closed_length,
             np.asarray(q, dtype=float),
         )
+
+    def piston_positions(self, q: list[float]) -> list[float]:
+        """:meth:`piston_position` of one pose in Python floats (``q``: rad per joint, as a
+        list): piston_geometry's operations in its order, math's cos and sqrt (sqrt is
+        correctly rounded in both; cos agrees with numpy's float64 cos on the platforms
+        tested). Real-time path (the limiter's soft limits, every tick)."""
+        return [
+            math.sqrt(a * a + b * b - 2.0 * a * b * math.cos(offset + sign * qi)) - closed
+            for qi, (a, b, offset, sign, closed) in zip(q, self._geometry, strict=True)
+        ]
+
+    @property
+    def _geometry(self) -> tuple[tuple[float, float, float, float, float], ...]:
+        """Per joint (a, b, offset, sign, closed_length) as Python floats (cached)."""
+        cached = self.__dict__.get("_geometry_floats")
+        if cached is None:
+            cached = tuple(
+                zip(
+                    self.parent_pin.tolist(),
+                    self.child_pin.tolist(),
+                    self.angle_offset.tolist(),
+                    self.sign.tolist(),
+                    self.closed_length.tolist(),
+                    strict=True,
+                )
+            )
+            object.__setattr__(self, "_geometry_floats", cached)
+        return cached
 
     def piston_jacobian_slope(self, q: FloatArray) -> FloatArray:
         """dJ/dq, m/rad^2; then Jdot = dJ/dq * qdot (eq 2 and 4)."""

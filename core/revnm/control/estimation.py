@@ -146,20 +146,24 @@ class DerivativeEstimator:
         """Add the sample (t s, q rad); return (qd rad/s, qdd rad/s^2) at t. Real-time path."""
         t = float(t)
         times = self._t
-        if self._count and not 0.0 < t - times[-1] <= self.max_gap:
-            self._count = 0
+        count = self._count
+        if count:
+            step = t - times[-1]
+            if not 0.0 < step <= self.max_gap:
+                count = 0
         # the grid test of the newest interval only: the older ones were tested on arrival
-        if self._count and abs(t - times[-1] - self.period) <= 0.01 * self.period:
+        if count and abs(step - self.period) <= 0.01 * self.period:
             self._uniform_run += 1
         else:
             self._uniform_run = 1
         # shift the history by one (window is small: a copy is cheaper than index juggling)
         del times[0]
         times.append(t)
-        self._q[:-1] = self._q[1:]
-        self._q[-1] = q
-        self._count = min(self._count + 1, self.window)
-        k = self._count
+        history = self._q
+        history[:-1] = history[1:]
+        history[-1] = q
+        window = self.window
+        self._count = k = min(count + 1, window)
         if k < 2:
             zero = np.zeros(self.n_joints)
             return zero, zero.copy()
@@ -167,7 +171,8 @@ class DerivativeEstimator:
             w = self._uniform[k]
         else:  # a lost sample: fit on the actual times
             w = _weights(np.array(times[-k:]) - t, min(self.degree, k - 1))
-        est = w @ self._q[-k:]
+        # (a full window is the whole history: the same product without a slice)
+        est = w @ (history if k == window else history[-k:])
         return est[0], est[1]
 
 

@@ -34,6 +34,7 @@ command in force over period k-1. :class:`FeatureHistory` files it there.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -222,6 +223,14 @@ class FeatureHistory:
         # period's command goes into the row before the newest
         self._rows = np.full((max(self.depth, 2), channel_count(n)), np.nan)
         self._per = len(JOINT_CHANNELS)
+        # the newest h of each layout as one index into the flat ring (the ring is shifted in
+        # place, never reallocated): gather is one fancy index (FeatureLayout.gather's)
+        self._flat = self._rows.reshape(-1)
+        newest, width = self._rows.shape[0] - 1, self._rows.shape[1]
+        self._gather = [(newest - lay.lags) * width + lay.columns for lay in self.layouts]
+        # the newest row's columns that _add writes, and the previous row's command columns
+        per = self._per
+        self._u_columns = [per * j + 3 for j in range(n)]
         self._count = 0
         self._needed = max(self.depth, window)
         self._t: float | None = None
@@ -280,23 +289,21 @@ class FeatureHistory:
             )
 
     def _add(self, m: Measurement) -> None:
+        """The sample's row (built as a list, written in one assignment). Real-time path."""
         self._t = m.t
         qd, qdd = self.estimator.update(m.t, m.q)
-        rows, per, n = self._rows, self._per, len(self.joints)
+        rows, nan = self._rows, math.nan
         rows[:-1] = rows[1:]
-        row = rows[-1]
-        row[:] = np.nan
-        for j in range(n):
-            row[per * j] = m.q[j]
-            row[per * j + 1] = qd[j]
-            row[per * j + 2] = qdd[j]
-            rows[-2, per * j + 3] = m.u_applied[j]  # in force over the previous period
-            if m.pressures is not None:
-                row[per * j + 4 : per * j + 6] = m.pressures[j]
-        if m.supply_pressure is not None:
-            row[per * n] = m.supply_pressure
-        if m.displacement is not None:
-            row[per * n + 1] = m.displacement
+        pressures = None if m.pressures is None else np.asarray(m.pressures, float).tolist()
+        row: list[float] = []
+        for j, (q, rate, accel) in enumerate(
+            zip(np.asarray(m.q, dtype=float).tolist(), qd.tolist(), qdd.tolist(), strict=True)
+        ):
+            row += (q, rate, accel, nan, *(pressures[j] if pressures is not None else (nan, nan)))
+        row.append(nan if m.supply_pressure is None else m.supply_pressure)
+        row.append(nan if m.displacement is None else m.displacement)
+        rows[-1] = row
+        rows[-2, self._u_columns] = m.u_applied  # in force over the previous period
         self._count = min(self._count + 1, self._needed)
 
     @property
@@ -314,5 +321,6 @@ class FeatureHistory:
         return self._rows[-1, : self._per * n].reshape(n, self._per)[:, :3]
 
     def gather(self, index: int) -> FloatArray:
-        """h (F,) of layout ``index`` at the newest sample (NaN where a channel is missing)."""
-        return self.layouts[index].gather(self._rows, len(self._rows) - 1)
+        """h (F,) of layout ``index`` at the newest sample (NaN where a channel is missing):
+        ``layouts[index].gather(rows, newest)``, as one index into the flat ring."""
+        return self._flat[self._gather[index]]

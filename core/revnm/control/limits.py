@@ -166,13 +166,16 @@ class CommandLimiter:
 
     def apply(self, u: FloatArray, q: FloatArray, dt: float) -> LimitedCommand:
         """Limit the controller's command ``u`` at measured angles ``q`` (rad), ``dt`` s after
-        the previous command. Real-time path."""
+        the previous command. Real-time path: per joint in Python floats (soft_limit_scale's
+        arithmetic, and the clips as numpy's minimum / maximum decide, NaN and signed zeros
+        included: :func:`_np_max`), without a dozen numpy calls on 2-element arrays."""
         requested = np.array(u, dtype=float)  # a copy: the result must not change later
-        y = self.kin.piston_position(q).tolist()
-        # the soft-limit scale per joint in Python floats (soft_limit_scale's arithmetic, without
-        # a dozen numpy calls on 2-element arrays); the clips stay numpy's (signed zeros)
-        invalid, soft, scales = [], [], []
-        for r, yi, (stroke, z, span) in zip(requested.tolist(), y, self._soft, strict=True):
+        y = self.kin.piston_positions(np.asarray(q, dtype=float).tolist())
+        max_abs = self.max_abs
+        step = self.max_rate * min(max(dt, 0.0), self.period)
+        out, invalid, scales, saturated, rate_limited = [], [], [], [], []
+        columns = zip(requested.tolist(), y, self._soft, self._previous.tolist(), strict=True)
+        for r, yi, (stroke, z, span), previous in columns:
             bad = not math.isfinite(r)
             f = 0.0 if bad else r  # never trust a NaN: that joint goes neutral
             scale = 1.0
@@ -184,19 +187,32 @@ class CommandLimiter:
                 else:
                     x = min(max(x, 0.0), 1.0)
                     scale = x * x * (3.0 - 2.0 * x)
+            soft = f * scale
+            clipped = _np_min(_np_max(soft, -max_abs), max_abs)
+            value = _np_min(_np_max(clipped, previous - step), previous + step)
             invalid.append(bad)
-            soft.append(f * scale)
             scales.append(scale)
-        soft_u = np.array(soft)
-        clipped = np.minimum(np.maximum(soft_u, -self.max_abs), self.max_abs)
-        step = self.max_rate * min(max(dt, 0.0), self.period)
-        out = np.minimum(np.maximum(clipped, self._previous - step), self._previous + step)
-        self._previous = out
+            saturated.append(clipped != soft)
+            rate_limited.append(value != clipped)
+            out.append(value)
+        limited = np.array(out)
+        self._previous = limited
         return LimitedCommand(
-            u=out,
+            u=limited,
             requested=requested,
             soft_scale=np.array(scales),
-            saturated=clipped != soft_u,
-            rate_limited=out != clipped,
+            saturated=np.array(saturated),
+            rate_limited=np.array(rate_limited),
             invalid=np.array(invalid),
         )
+
+
+def _np_max(a: float, b: float) -> float:
+    """np.maximum(a, b) on floats: NaN if either is NaN; of equal values (signed zeros) the
+    second, as numpy's float64 maximum returns it."""
+    return a if a > b or math.isnan(a) else b
+
+
+def _np_min(a: float, b: float) -> float:
+    """np.minimum(a, b) on floats (see :func:`_np_max`)."""
+    return a if a < b or math.isnan(a) else b

@@ -453,7 +453,7 @@ class ControlLoop:
         mode = self.supervisor.command_mode()
         u = None
         if mode is Mode.DRIVE and limited is not None:
-            u = {j: float(limited.u[i]) for i, j in enumerate(self.joints)}
+            u = dict(zip(self.joints, limited.u.tolist(), strict=True))
         elif mode is Mode.DRIVE:  # cannot happen: RUNNING always computes a command
             mode = Mode.HOLD
         return TickResult(
