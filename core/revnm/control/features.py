@@ -228,9 +228,8 @@ class FeatureHistory:
         self._flat = self._rows.reshape(-1)
         newest, width = self._rows.shape[0] - 1, self._rows.shape[1]
         self._gather = [(newest - lay.lags) * width + lay.columns for lay in self.layouts]
-        # the newest row's columns that _add writes, and the previous row's command columns
-        per = self._per
-        self._u_columns = [per * j + 3 for j in range(n)]
+        # the command columns (u of every joint): a basic slice of a row
+        self._u_columns = slice(3, self._per * n, self._per)
         self._count = 0
         self._needed = max(self.depth, window)
         self._t: float | None = None

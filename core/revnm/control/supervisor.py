@@ -330,6 +330,9 @@ TABLE: Final[Mapping[tuple[State, Input], tuple[State, str]]] = {
 """(state, input) -> (next state, reason). Every pair that can happen; nothing else."""
 
 # Inputs after which the re-arm count starts again from zero.
+_ESTOP_BIT: Final = int(StatusBits.EMERGENCY_STOP)
+_SENSOR_FAULT_BIT: Final = int(StatusBits.SENSOR_FAULT)
+_ENABLE_BIT: Final = int(StatusBits.OPERATOR_ENABLE)
 _RESTART_COUNT: Final = frozenset(
     {
         Input.STREAM_STARTED,
@@ -474,13 +477,14 @@ class Supervisor:
             event = StateReceived(event.state.status, event.armed)
         match event:
             case StateReceived(status=status, armed=armed, issues=issues):
-                if status & StatusBits.EMERGENCY_STOP:
+                bits = int(status)  # int arithmetic: an IntFlag operation builds a flag object
+                if bits & _ESTOP_BIT:
                     return Input.STATE_ESTOP, "", 0
-                if status & StatusBits.SENSOR_FAULT:
+                if bits & _SENSOR_FAULT_BIT:
                     return Input.STATE_CAB_FAULT, "", 0
                 if issues:
                     return Input.SENSOR_FAULT, "; ".join(issues), 0
-                if not status & StatusBits.OPERATOR_ENABLE:
+                if not bits & _ENABLE_BIT:
                     return Input.STATE_ENABLE_OFF, "", 0
                 streak = min(streak + 1, self.rearm_count)
                 if armed and streak >= self.rearm_count:

@@ -317,11 +317,16 @@ def decode(data: bytes | bytearray | memoryview, key: bytes | bytearray | None =
     `data` that is not bytes-like. Runs every tick (real-time path).
     """
     checked_key = check_key(key)
-    if not isinstance(data, bytes | bytearray | memoryview):
-        raise LocalProtocolError(f"a datagram is bytes, got {type(data).__name__}")
-    if memoryview(data).nbytes > MAX_DATAGRAM_BYTES:
-        raise DecodeError(DecodeReason.OVERSIZE, f"{memoryview(data).nbytes} bytes")
-    datagram = bytes(data)
+    if type(data) is bytes:  # the fast path (what a socket hands over): no view, no copy
+        if len(data) > MAX_DATAGRAM_BYTES:
+            raise DecodeError(DecodeReason.OVERSIZE, f"{len(data)} bytes")
+        datagram = data
+    else:
+        if not isinstance(data, bytes | bytearray | memoryview):
+            raise LocalProtocolError(f"a datagram is bytes, got {type(data).__name__}")
+        if memoryview(data).nbytes > MAX_DATAGRAM_BYTES:
+            raise DecodeError(DecodeReason.OVERSIZE, f"{memoryview(data).nbytes} bytes")
+        datagram = bytes(data)
     if checked_key is None:
         body = datagram
     else:

@@ -90,6 +90,8 @@ _ARMING_REQUIRED: Final = StatusBits.OPERATOR_ENABLE
 _ARMING_FORBIDDEN: Final = (
     StatusBits.EMERGENCY_STOP | StatusBits.SENSOR_FAULT | StatusBits.CAB_WATCHDOG
 )
+_REQUIRED_BITS: Final = int(_ARMING_REQUIRED)
+_FORBIDDEN_BITS: Final = int(_ARMING_FORBIDDEN)
 # The ack of a hold sent before any state was accepted (a hold is applied whatever it acks).
 _NO_STATE_ACK: Final = (0, 0)
 
@@ -277,7 +279,7 @@ class ControllerLink:
         if self._answered_seq is not None and state.seq <= self._answered_seq:
             raise LocalProtocolError(f"state seq {state.seq} was already answered (or superseded)")
         try:
-            command_mode = Mode(mode)
+            command_mode = mode if type(mode) is Mode else Mode(mode)
         except ValueError:
             raise LocalProtocolError(f"mode must be 'drive' or 'hold', got {mode!r}") from None
 
@@ -344,7 +346,8 @@ class ControllerLink:
 
     def _count_towards_arming(self, status: StatusBits) -> list[ControllerEvent]:
         was_armed = self.armed
-        good = (status & _ARMING_REQUIRED) == _ARMING_REQUIRED and not status & _ARMING_FORBIDDEN
+        bits = int(status)  # int arithmetic: an IntFlag operation builds a flag object each
+        good = (bits & _REQUIRED_BITS) == _REQUIRED_BITS and not bits & _FORBIDDEN_BITS
         if not good:
             self._good_streak = 0
             return [Disarmed(_disarm_cause(status))] if was_armed else []

@@ -157,7 +157,15 @@ def _pair(value: object, path: str) -> tuple[object, object]:
     return value[0], value[1]
 
 
+_KNOWN_NAMES: set[str] = set()
+"""Joint names that passed :func:`_joint_name` (at most :data:`_KNOWN_NAMES_MAX`): the
+per-tick names are checked once, a hostile stream of new names cannot grow the set."""
+_KNOWN_NAMES_MAX: Final = 256
+
+
 def _joint_name(name: object, path: str) -> str:
+    if type(name) is str and name in _KNOWN_NAMES:  # the fast path: checked before
+        return name
     if not isinstance(name, str):
         raise _fail(DecodeReason.WRONG_TYPE, path, "joint names must be str")
     try:
@@ -166,6 +174,8 @@ def _joint_name(name: object, path: str) -> str:
         raise _fail(DecodeReason.BAD_VALUE, path, "joint name is not valid UTF-8") from None
     if not 0 < size <= MAX_JOINT_NAME_BYTES:
         raise _fail(DecodeReason.BAD_VALUE, path, f"joint name of {size} bytes")
+    if type(name) is str and len(_KNOWN_NAMES) < _KNOWN_NAMES_MAX:
+        _KNOWN_NAMES.add(name)
     return name
 
 
@@ -183,6 +193,10 @@ def _joint_map(value: object, path: str, convert: Callable[[object, str], _T]) -
 
 
 def _pressures(value: object, path: str) -> CylinderPressures:
+    if type(value) is list and len(value) == 2:  # the fast path: finite floats off the wire
+        cap, rod = value
+        if type(cap) is float and type(rod) is float and math.isfinite(cap + rod):
+            return CylinderPressures(cap, rod)
     cap, rod = _pair(value, path)
     return CylinderPressures(_number(cap, f"{path}[0]"), _number(rod, f"{path}[1]"))
 
@@ -193,11 +207,29 @@ def _pump(value: object, path: str) -> PumpReading:
 
 
 def _version(value: object) -> int:
+    if type(value) is int and value == PROTOCOL_VERSION:  # the fast path (no ABC check)
+        return PROTOCOL_VERSION
     if isinstance(value, bool) or not isinstance(value, Integral):
         raise _fail(DecodeReason.WRONG_TYPE, "v", "expected an int")
     if value != PROTOCOL_VERSION:
         raise _fail(DecodeReason.BAD_VERSION, "v", f"version {int(value)}, expected 1")
     return PROTOCOL_VERSION
+
+
+_MODES: Final[Mapping[str, Mode]] = {m.value: m for m in Mode}
+_STATUS_CACHE: dict[int, StatusBits] = {}
+_STATUS_CACHE_MAX: Final = 256
+
+
+def _status_bits(value: int) -> StatusBits:
+    """StatusBits(value), the flag objects of the few values a stream carries kept (an
+    IntFlag call costs about a microsecond; the cache is bounded against hostile streams)."""
+    bits = _STATUS_CACHE.get(value)
+    if bits is None:
+        bits = StatusBits(value)
+        if len(_STATUS_CACHE) < _STATUS_CACHE_MAX:
+            _STATUS_CACHE[value] = bits
+    return bits
 
 
 def _set(message: object, name: str, value: object) -> None:
@@ -248,7 +280,7 @@ class StateMessage:
         _set(self, "q", _joint_map(self.q, "q", _number))
         _set(self, "u", _joint_map(self.u, "u", _number))
         # Status bits beyond 8 are reserved: kept for forward compatibility, any size.
-        _set(self, "status", StatusBits(_integer(self.status, "status", 2**64 - 1)))
+        _set(self, "status", _status_bits(_integer(self.status, "status", 2**64 - 1)))
         if self.p is not None:
             _set(self, "p", _joint_map(self.p, "p", _pressures))
         if self.pump is not None:
@@ -295,7 +327,7 @@ class CommandMessage:
         if not isinstance(self.mode, str):
             raise _fail(DecodeReason.WRONG_TYPE, "mode", "expected a str")
         try:
-            mode = Mode(self.mode)
+            mode = _MODES.get(self.mode) or Mode(self.mode)  # (the dict: no enum call)
         except ValueError:
             raise _fail(DecodeReason.BAD_VALUE, "mode", "expected 'drive' or 'hold'") from None
         _set(self, "mode", mode)
