@@ -113,8 +113,12 @@ class RevnmModel:
         # two state sets in one run (batch 2): the hybrid's measured and reference histories
         n = len(self.joints)
         self._pair_h = [np.zeros((2, self.features[j]), np.float32) for j in self.joints]
-        self._pair_t = [np.zeros((2, 3), np.float32) for _ in self.joints]
-        self._pair_s = [np.zeros((2, 1), np.float32) for _ in self.joints]
+        # the outputs of every joint in one buffer each, (J, 2, ...): joint i's rows are the
+        # contiguous block the session writes, and one cast-copy per call reorders them
+        self._pair_t_buffer = np.zeros((n, 2, 3), np.float32)
+        self._pair_s_buffer = np.zeros((n, 2, 1), np.float32)
+        self._pair_t = list(self._pair_t_buffer)
+        self._pair_s = list(self._pair_s_buffer)
         self._pair = self.session.io_binding()
         for i, j in enumerate(self.joints):
             self._pair.bind_ortvalue_input(f"{j}.h", self._value(self._pair_h[i]))
@@ -197,9 +201,8 @@ class RevnmModel:
             buffer[0] = h_a[i]
             buffer[1] = h_b[i]
         self.session.run_with_iobinding(self._pair)
-        for i in range(len(self._pair_h)):
-            self._pair_t_all[:, i] = self._pair_t[i]
-            self._pair_s_all[:, i] = self._pair_s[i][:, 0]
+        np.copyto(self._pair_t_all, self._pair_t_buffer.transpose(1, 0, 2))
+        np.copyto(self._pair_s_all, self._pair_s_buffer[:, :, 0].T)
         return self._pair_t_all, self._pair_s_all
 
     def forward(self, joint: str, h: np.ndarray, x2: float, x3: float, u: float) -> np.ndarray:

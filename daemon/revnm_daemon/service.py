@@ -51,6 +51,7 @@ from revnm_daemon.telemetry import TelemetryWriter
 Address = tuple[str, int]
 
 log = structlog.get_logger("revnm-daemon")
+_SENT = {mode: f"sent.{mode}" for mode in Mode}  # the counters' keys, built once
 
 
 @dataclass
@@ -91,7 +92,8 @@ class DaemonService(asyncio.DatagramProtocol):
         )
         self.control = settings.control
         self.stages = StageTimer() if settings.stage_timing else None
-        self.control.set_stage_timer(self.stages)
+        self._mark = self.stages.mark if self.stages is not None else None
+        self.control.set_stage_timer(self._mark)
         self.overruns = OverrunMonitor(settings.overrun)
         self.notifier = notifier or Notifier()
         self.transport: asyncio.DatagramTransport | None = None
@@ -261,7 +263,7 @@ class DaemonService(asyncio.DatagramProtocol):
         events = self.link.receive_datagram(data, now)
         if self.stages is not None:
             self.stages.start(t_in)
-            self.stages("decode")
+            self._mark("decode")
         for event in events:
             if isinstance(event, StateAccepted):
                 self._tick(event, now, t_in)
@@ -291,15 +293,15 @@ class DaemonService(asyncio.DatagramProtocol):
             log.error("command refused, holding", error=str(exc))
             self.counters["command_refused"] += 1
             datagram = self.link.command_for(accepted.state, Mode.HOLD, None, now)
-        stages = self.stages
-        if stages is not None:
-            stages("encode")
+        stages, mark = self.stages, self._mark
+        if mark is not None:
+            mark("encode")
         self._send(datagram)
         elapsed = time.perf_counter() - t_in
-        if stages is not None:
-            stages("send")
+        if mark is not None:
+            mark("send")
         self.last_tick_us = elapsed * 1e6
-        self.counters[f"sent.{mode}"] += 1
+        self.counters[_SENT[mode]] += 1
         if tick is not None:
             for tr in tick.transitions:
                 # a model fault keeps RUNNING; the loop reports it once per run of faults
@@ -313,13 +315,13 @@ class DaemonService(asyncio.DatagramProtocol):
                 self._overrun(elapsed, verdict, now)
             self._pet_watchdog(now)
             if self.telemetry is not None:
-                if stages is not None:
-                    stages("other")
+                if mark is not None:
+                    mark("other")
                 self.telemetry.submit((tick, accepted, now, self.last_tick_us))
-                if stages is not None:
-                    stages("telemetry")
-        if stages is not None:
-            stages("other")
+                if mark is not None:
+                    mark("telemetry")
+        if mark is not None:
+            mark("other")
             stages.end()
 
     def _overrun(self, elapsed: float, verdict: OverrunVerdict, now: float) -> None:
@@ -351,6 +353,11 @@ class DaemonService(asyncio.DatagramProtocol):
     def _schedule_timer(self) -> None:
         deadline = self.link.get_timer()
         if deadline == self._timer_at:
+            return
+        if deadline is not None and self._timer_at is not None and self._timer_at < deadline:
+            # the timer set fires earlier: keep it (every state moves the watchdog deadline
+            # later; a new timer handle per tick costs more than one early wake-up per
+            # watchdog time, when the link finds nothing due and _on_timer sets the next)
             return
         if self._timer is not None:
             self._timer.cancel()

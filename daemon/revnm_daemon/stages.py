@@ -77,11 +77,14 @@ class StageTimer:
         self._row[:] = self._zero
         self._last = t
 
-    def __call__(self, stage: str) -> None:
-        """The stage ``stage`` ends now. Real-time path."""
+    def mark(self, stage: str) -> None:
+        """The stage ``stage`` ends now. Real-time path (hand the bound method to the loop:
+        a call through it is cheaper than one through ``__call__``)."""
         t = time.perf_counter()
         self._row[self._index[stage]] += t - self._last
         self._last = t
+
+    __call__ = mark
 
     def end(self) -> None:
         """The tick is complete: keep its row. Real-time path."""

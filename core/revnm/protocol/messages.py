@@ -186,19 +186,41 @@ def _joint_map(value: object, path: str, convert: Callable[[object, str], _T]) -
     if len(value) > MAX_JOINTS:
         raise _fail(DecodeReason.BAD_VALUE, path, f"{len(value)} joints, at most {MAX_JOINTS}")
     result: dict[str, _T] = {}
+    quick = _QUICK.get(convert)
     for name, item in value.items():
-        joint = _joint_name(name, f"{path} key")
-        result[joint] = convert(item, f"{path}[{joint!r}]")
+        # the fast path: a name checked before and a value the quick form accepts as is (no
+        # error path strings built); anything else through the full checks
+        if type(name) is str and name in _KNOWN_NAMES:
+            joint = name
+        else:
+            joint = _joint_name(name, f"{path} key")
+        converted = None if quick is None else quick(item)
+        result[joint] = converted if converted is not None else convert(item, f"{path}[{joint!r}]")
     return MappingProxyType(result)
 
 
 def _pressures(value: object, path: str) -> CylinderPressures:
-    if type(value) is list and len(value) == 2:  # the fast path: finite floats off the wire
-        cap, rod = value
-        if type(cap) is float and type(rod) is float and math.isfinite(cap + rod):
-            return CylinderPressures(cap, rod)
     cap, rod = _pair(value, path)
     return CylinderPressures(_number(cap, f"{path}[0]"), _number(rod, f"{path}[1]"))
+
+
+def _quick_number(value: object) -> float | None:
+    """:func:`_number`'s result when ``value`` is a finite float (returned as is), else None."""
+    return value if type(value) is float and math.isfinite(value) else None
+
+
+def _quick_unit_interval(value: object) -> float | None:
+    """:func:`_unit_interval`'s result for a float in [-1, 1] (finite), else None."""
+    return value if type(value) is float and -1.0 <= value <= 1.0 else None
+
+
+def _quick_pressures(value: object) -> CylinderPressures | None:
+    """:func:`_pressures`' result for a list of two finite floats (off the wire), else None."""
+    if type(value) is list and len(value) == 2:
+        cap, rod = value
+        if type(cap) is float and type(rod) is float and math.isfinite(cap) and math.isfinite(rod):
+            return CylinderPressures(cap, rod)
+    return None
 
 
 def _pump(value: object, path: str) -> PumpReading:
@@ -217,6 +239,12 @@ def _version(value: object) -> int:
 
 
 _MODES: Final[Mapping[str, Mode]] = {m.value: m for m in Mode}
+_QUICK: Final[Mapping[Callable[[object, str], object], Callable[[object], object]]] = {
+    _number: _quick_number,
+    _unit_interval: _quick_unit_interval,
+    _pressures: _quick_pressures,
+}
+"""The fast forms of the value checks of :func:`_joint_map` (same result or None)."""
 _STATUS_CACHE: dict[int, StatusBits] = {}
 _STATUS_CACHE_MAX: Final = 256
 
