@@ -155,7 +155,24 @@ BOXES: dict[str, list[Param]] = {
     + [Param("smoothing_time", 0.0, 0.4, log=False), Param("inversion_share", 0.0, 1.0, log=False)]
     + [Param("preview", 0.0, 0.2, log=False)],
 }
+# The damping option (revnm.control.damping: high-passed load-pressure feedback, command per
+# 100 bar) is tuned as its own variant of each kind, ``<kind>_damped``, by the same search and
+# budget with three more parameters: Table 2 then shows what damping buys apart from what the
+# model buys (issue 14). Gains log-uniform over two decades (0.01 is practically off; above
+# about 1 the feedback fights the load on the 39 t), the corner one number for both joints.
+DAMPED = "_damped"
+_DAMPING = [
+    Param("pressure_gain.boom", 0.01, 1.0),
+    Param("pressure_gain.arm", 0.01, 1.0),
+    Param("pressure_cutoff.*", 0.1, 2.0),
+]
+BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.items())})
 """Search box per controller kind (see the comment above)."""
+
+
+def kind_of(name: str) -> str:
+    """The controller kind of a tuned variant's name (``hybrid_damped`` -> ``hybrid``)."""
+    return name.removesuffix(DAMPED)
 
 
 def _shipped_controller() -> dict[str, Any]:
@@ -174,20 +191,29 @@ def _bases() -> dict[str, dict[str, Any]]:
         preview=0.0,
         **{f"k{i}": {"boom": 0.7, "arm": 0.7} for i in (1, 2, 3)},
     )
-    return {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
+    damping = {
+        "pressure_gain": {"boom": 0.1, "arm": 0.1},
+        "pressure_cutoff": {"boom": 0.5, "arm": 0.5},
+    }
+    bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
+    return {**bases, **{f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}}
 
 
 BASES: dict[str, dict[str, Any]] = _bases()
 """Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 0.7 /s
-(the controller's default), smoothing 0.1 s, the whole inversion, no preview."""
+(the controller's default), smoothing 0.1 s, the whole inversion, no preview; a damped variant:
+its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner."""
 
 
 def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:
     """Evaluation 1's controller section: :data:`BASES` (``shipped``) or the tuned file in
-    ``out_dir`` over it (``tuned``; a key the file lacks keeps its BASES value)."""
+    ``out_dir`` over it (``tuned``; a key the file lacks keeps its BASES value). A damped
+    variant not tuned yet starts from its kind's tuned file (plus the BASES damping)."""
     if start == "shipped":
         return BASES[kind]
     path = out_dir / f"{kind}.yaml"
+    if kind != kind_of(kind) and not path.is_file():
+        path = out_dir / f"{kind_of(kind)}.yaml"
     try:
         tuned = yaml.safe_load(path.read_text())["controller"]
     except (OSError, KeyError, TypeError) as exc:
@@ -378,7 +404,7 @@ def make_objective(
             async with limit:
                 counter[0] += 1
                 n = counter[0]
-                section = controller_section(kind, params, x)
+                section = controller_section(kind_of(kind), params, x)
                 spec = ControllerSpec(f"{kind}-{n}", section, daemon)
                 runs = {}
                 wanted = [(name, seed) for seed in range(repeats) for name in OBJECTIVE_PATHS]
@@ -546,7 +572,7 @@ def tune(
     out_dir.mkdir(parents=True, exist_ok=True)
     model = (
         _model_sha256(daemon, ctx, cab.base_config if cab else SHIPPED)
-        if kind == "hybrid"
+        if kind_of(kind) == "hybrid"
         else None
     )
     machine = {"name": ctx.machine.name, "digest": ctx.machine.digest}

@@ -1,0 +1,46 @@
+"""The damped variants of the tuner (``<kind>_damped``): the same search, three more numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from revnm.control.controllers import controller_from_config
+from revnm.machine import load_machine
+from revnm_tools.tuning import BASES, BOXES, controller_section, kind_of, starting_point
+
+
+def test_every_kind_has_a_damped_variant_with_its_box_and_three_damping_numbers() -> None:
+    for kind in ("pd", "pd_compensated", "hybrid"):
+        damped = BOXES[f"{kind}_damped"]
+        assert damped[: len(BOXES[kind])] == BOXES[kind]  # the same search, plus damping
+        assert [p.key for p in damped[len(BOXES[kind]) :]] == [
+            "pressure_gain.boom",
+            "pressure_gain.arm",
+            "pressure_cutoff.*",
+        ]
+        assert kind_of(f"{kind}_damped") == kind and kind_of(kind) == kind
+
+
+def test_a_damped_point_is_a_section_the_controller_reads() -> None:
+    params = BOXES["pd_compensated_damped"]
+    section = controller_section(kind_of("pd_compensated_damped"), params, [0.5] * len(params))
+    assert section["kind"] == "pd_compensated"
+    controller = controller_from_config(section, load_machine())
+    assert controller.damping is not None
+    np.testing.assert_allclose(controller.damping.gain, [0.1, 0.1])  # the box's log middle
+    np.testing.assert_allclose(controller.damping.cutoff, [0.2**0.5] * 2, rtol=1e-5)  # log too
+
+
+def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> None:
+    tuned = {"controller": {"kind": "pd", "kp": {"boom": 33.0, "arm": 11.0}}}
+    (tmp_path / "pd.yaml").write_text(yaml.safe_dump(tuned))
+    start = starting_point("pd_damped", "tuned", tmp_path)
+    assert start["kp"] == {"boom": 33.0, "arm": 11.0}
+    assert start["pressure_gain"] == BASES["pd_damped"]["pressure_gain"]
+    (tmp_path / "pd_damped.yaml").write_text(
+        yaml.safe_dump({"controller": dict(tuned["controller"], pressure_gain=0.3)})
+    )
+    assert starting_point("pd_damped", "tuned", tmp_path)["pressure_gain"] == 0.3
