@@ -205,6 +205,7 @@ class ControlLoop:
         self.settings = settings or LoopSettings(ApproachLimits.default(n))
         self.plan: Trajectory | None = None
         self._last_ref: tuple[Trajectory | None, float, FloatArray] = (None, 0.0, np.zeros(n))
+        self._plan_duration: tuple[Trajectory | None, float] = (None, 0.0)
         self._t_last: float | None = None
         self.stage_timer: StageTimer | None = None
         self.clock.pause(PauseReason.NOT_RUNNING)
@@ -398,7 +399,7 @@ class ControlLoop:
         limited = self.limiter.apply(output.u, m.q, dt)
         if limited.invalid.any():
             transitions.append(sup.handle(ModelFault("controller output not finite")))
-        if tau >= self.plan.duration:
+        if tau >= self._duration():
             transitions.append(sup.handle(TaskFinished()))
             self._after(transitions[-1])
         result = self._result(m, transitions, issues, reference, output, limited, start)
@@ -407,6 +408,14 @@ class ControlLoop:
         return result
 
     # --- internals --------------------------------------------------------------------------
+
+    def _duration(self) -> float:
+        """The plan's duration (s), computed once per plan (a chain of properties)."""
+        plan, duration = self._plan_duration
+        if plan is not self.plan:
+            duration = self.plan.duration
+            self._plan_duration = (self.plan, duration)
+        return duration
 
     def _q_ref(self, tau: float) -> FloatArray:
         """The plan's angles at ``tau`` (rad): the last tick's reference when it was sampled

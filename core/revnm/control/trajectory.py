@@ -469,6 +469,7 @@ class CircleTask(_CartesianTask):
             raise TaskError(f"circle angular_rate must be non-zero, got {self.angular_rate}")
         if self.laps is not None and not self.laps > 0.0:
             raise TaskError(f"circle laps must be > 0, got {self.laps}")
+        object.__setattr__(self, "_end", self.duration)  # (constant: read every tick)
 
     @property
     def period(self) -> float:
@@ -487,7 +488,7 @@ class CircleTask(_CartesianTask):
         return tuple(np.array(a) for a in self.tip_floats(t))  # type: ignore[return-value]
 
     def tip_floats(self, t: float) -> tuple[Floats, Floats, Floats, Floats]:
-        duration = self.duration
+        duration = self._end
         finished = t >= duration
         t = min(max(t, 0.0), duration)
         w, r = self.angular_rate, self.radius
@@ -767,6 +768,9 @@ class Ramped:
             raise TaskError(
                 f"ramps of {self.ramp_in} s and {self.ramp_out} s do not fit a task of {inner} s"
             )
+        # constants warp reads every tick (the task is frozen)
+        object.__setattr__(self, "_inner", inner)
+        object.__setattr__(self, "_end", inner + 0.5 * (self.ramp_in + self.ramp_out))
 
     @property
     def duration(self) -> float:
@@ -795,15 +799,15 @@ class Ramped:
             sig, sig1, sig2, _ = _smoothstep5(x)
             return s, sig, sig1 / t_in, sig2 / t_in**2
         s = t - 0.5 * t_in
-        end = self.duration
+        end = self._end  # = self.duration
         if not math.isfinite(end) or t <= end - t_out:
             return s, 1.0, 0.0, 0.0
         if t >= end:
-            return self.task.duration, 0.0, 0.0, 0.0
+            return self._inner, 0.0, 0.0, 0.0
         # mirror image of the ramp-in, counted back from the end
         x = (end - t) / t_out
         x2 = x * x
-        s = self.task.duration - t_out * x2 * x2 * (2.5 - 3.0 * x + x2)
+        s = self._inner - t_out * x2 * x2 * (2.5 - 3.0 * x + x2)
         sig, sig1, sig2, _ = _smoothstep5(x)
         return s, sig, -sig1 / t_out, sig2 / t_out**2
 
