@@ -235,7 +235,8 @@ class MeasurementFilter:
         pressures = None
         if state.p is not None:
             p = state.p
-            pressures = np.array([p.get(j, _NO_PRESSURE) for j in joints], dtype=float)
+            # plain tuples: numpy reads a NamedTuple through the slow sequence protocol
+            pressures = np.array([tuple(p.get(j, _NO_PRESSURE)) for j in joints], dtype=float)
         supply = displacement = None
         if state.pump is not None:
             supply, displacement = float(state.pump.p), float(state.pump.disp)

@@ -166,20 +166,28 @@ def _check_value(value: object) -> None:
         raise _ExtTypeRefusedError(-1)
 
 
+_PLAIN_TYPES: frozenset[type] = frozenset({int, str, bytes, bool, dict, list, type(None)})
+"""What msgpack decodes that :func:`_check_value` always passes (the hooks' fast path)."""
+
+
 def _checked_map(pairs: list[tuple[Any, Any]]) -> dict[Any, Any]:
     result = dict(pairs)
     if len(result) != len(pairs):
         raise _DuplicateKeyError
-    for _, value in pairs:
-        if type(value) is not float or not isfinite(value):  # finite floats: the fast path
-            _check_value(value)
+    for _, value in pairs:  # finite floats and plain types: the fast path (no call)
+        kind = type(value)
+        if isfinite(value) if kind is float else kind in _PLAIN_TYPES:
+            continue
+        _check_value(value)
     return result
 
 
 def _checked_list(items: list[Any]) -> list[Any]:
-    for item in items:
-        if type(item) is not float or not isfinite(item):
-            _check_value(item)
+    for item in items:  # as _checked_map
+        kind = type(item)
+        if isfinite(item) if kind is float else kind in _PLAIN_TYPES:
+            continue
+        _check_value(item)
     return items
 
 

@@ -301,6 +301,7 @@ class StateMessage:
     v: int = PROTOCOL_VERSION
 
     def __post_init__(self) -> None:
+        _set = object.__setattr__  # (a local: this runs for every message)
         _set(self, "v", _version(self.v))
         _set(self, "epoch", _integer(self.epoch, "epoch", EPOCH_MAX))
         _set(self, "seq", _integer(self.seq, "seq", SEQ_MAX))
@@ -342,6 +343,7 @@ class CommandMessage:
     v: int = PROTOCOL_VERSION
 
     def __post_init__(self) -> None:
+        _set = object.__setattr__  # (a local: this runs for every message)
         _set(self, "v", _version(self.v))
         _set(self, "epoch", _integer(self.epoch, "epoch", EPOCH_MAX))
         _set(self, "seq", _integer(self.seq, "seq", SEQ_MAX))
