@@ -265,3 +265,26 @@ def test_end_to_end_a_short_stroke_over_two_seeds(tmp_path: Path) -> None:
     table = (out / "table.md").read_text()
     assert "**Held-out set" in table and "HIL seeds 0, 1: mean (min-max)" in table
     assert (out / "deviation-short_stroke.png").stat().st_size > 1000
+
+
+def test_the_damped_hybrid_is_compared_with_the_damped_pd_comp() -> None:
+    damping = {"pressure_gain": {"boom": 0.1, "arm": 0.0}}
+    specs = [ev.ControllerSpec("pdc", {"kind": "pd_compensated"}),
+             ev.ControllerSpec("hyb", {"kind": "hybrid"}),
+             ev.ControllerSpec("pdc_d", {"kind": "pd_compensated", **damping}),
+             ev.ControllerSpec("hyb_d", {"kind": "hybrid", "pressure_gain": 0.0,
+                                         "disturbance_gain": 0.2})]  # fmt: skip
+    assert [s.damped for s in specs] == [False, False, True, True]
+    assert specs[3].label == "Hybrid controller + damping"
+    values = {"pdc": 0.020, "hyb": 0.010, "pdc_d": 0.016, "hyb_d": 0.012}
+    results = [fake_result(name, "grading", 0, v) for name, v in values.items()]
+    md = ev.table_markdown(results, specs)
+    rows = [line for line in md.splitlines() if line.startswith("| grading |")]
+    assert [r.split("|")[2].strip() for r in rows] == [  # undamped first, Table 2's order
+        "Hybrid controller (`hyb`)", "PD with compensation (`pdc`)",
+        "Hybrid controller + damping (`hyb_d`)", "PD with compensation + damping (`pdc_d`)",
+    ]  # fmt: skip
+    ratios = [[c.strip() for c in r.strip(" |").split("|")][-2:] for r in rows]
+    assert ratios[0] == ["0.50", "0.50"] and ratios[2] == ["0.75", "0.75"]
+    assert "hybrid / PD-comp over 1 of 1 paths: path largest 0.50" in md
+    assert "hybrid / PD-comp, both with damping, over 1 of 1 paths: path largest 0.75" in md

@@ -417,8 +417,20 @@ class ControllerSpec:
         return str(self.controller["kind"])
 
     @property
+    def damped(self) -> bool:
+        """Whether the section turns a damping option on (:mod:`revnm.control.damping`): a
+        positive ``pressure_gain`` or ``disturbance_gain`` (one number or per joint)."""
+        for key in ("pressure_gain", "disturbance_gain"):
+            value = self.controller.get(key, 0.0)
+            values = value.values() if isinstance(value, Mapping) else [value]
+            if any(float(v) > 0.0 for v in values):
+                return True
+        return False
+
+    @property
     def label(self) -> str:
-        return LABELS.get(self.kind, self.name)
+        label = LABELS.get(self.kind, self.name)
+        return f"{label} + damping" if self.damped else label
 
 
 def load_controller(name_or_path: str, tuned_dir: Path = TUNED_DIR) -> ControllerSpec:
@@ -842,7 +854,6 @@ async def run_matrix(
 # --- a cab somebody else runs ----------------------------------------------------------------
 
 
-
 @dataclass(frozen=True)
 class CabTarget:
     """A cab computer (or a ``revnm-hil`` somebody started) at ``cab``, sending its states to
@@ -875,7 +886,6 @@ def cab_daemon_config(
     path = folder / "daemon.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
-
 
 
 async def _run_cab(
@@ -969,8 +979,11 @@ SET_TITLES: dict[str, str] = {
 
 
 def _order(specs: Sequence[ControllerSpec]) -> list[ControllerSpec]:
-    """The paper's controller order (manufacturer PD, PD with compensation, hybrid)."""
-    return sorted(specs, key=lambda c: list(LABELS).index(c.kind) if c.kind in LABELS else 9)
+    """Table 2's column order (hybrid, PD with compensation, manufacturer PD), the undamped
+    ones first, then the same with damping."""
+    return sorted(
+        specs, key=lambda c: (c.damped, list(LABELS).index(c.kind) if c.kind in LABELS else 9)
+    )
 
 
 def aggregate(results: Sequence[RunResult]) -> list[dict[str, Any]]:
@@ -1019,10 +1032,14 @@ def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]
     path x controller with the eq 33 RMSEs (cm) and the path error's power in each band of
     :data:`revnm_tools.metrics.BANDS` (cm^2), each the mean over the HIL seeds and, with
     more than one seed, (min-max) over them; on the hybrid row the ratios hybrid / PD with
-    compensation of the mean path and trajectory RMSEs, when both ran."""
+    compensation of the mean path and trajectory RMSEs, when both ran (a damped hybrid against
+    the damped PD-comp: what the model buys apart from what damping buys)."""
     order = _order(specs)
-    by_kind = {c.kind: c.name for c in order}
-    ratio = "hybrid" in by_kind and "pd_compensated" in by_kind
+    by_kind = {(c.kind, c.damped): c.name for c in order}
+    pairs = [
+        d for d in (False, True) if ("hybrid", d) in by_kind and ("pd_compensated", d) in by_kind
+    ]
+    ratio = bool(pairs)
     stats = {(a["faults"], a["path"], a["controller"]): a for a in aggregate(results)}
     seeds = sorted({r.seed for r in results if r.seed is not None})
     spread = len(seeds) > 1
@@ -1035,7 +1052,9 @@ def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]
             seeds_text = (
                 f"HIL seeds {', '.join(map(str, seeds))}: mean (min-max) over the seeds"
                 if spread
-                else f"HIL seed {seeds[0]}" if seeds else "the cab's runs"
+                else f"HIL seed {seeds[0]}"
+                if seeds
+                else "the cab's runs"
             )
             lines.append(f"**{title}** (network: {fault}; {seeds_text}), "
                          "RMSE of eq 33 and power of the signed path error\n")  # fmt: skip
@@ -1056,12 +1075,13 @@ def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]
                     row.append(_cell(st["trajectory"], 100.0, ".2f", spread))
                     row += [_cell(st[f"power {b}"], 1.0, ".3g", spread) for b in BANDS]
                     if ratio:
-                        row += [_ratio(stats, fault, path, by_kind, m) if c.kind == "hybrid"
-                                else "" for m in ("path", "trajectory")]  # fmt: skip
+                        row += [_ratio(stats, fault, path, by_kind, m, c.damped)
+                                if c.kind == "hybrid" and c.damped in pairs else ""
+                                for m in ("path", "trajectory")]  # fmt: skip
                     lines.append("| " + " | ".join(row) + " |")
             if ratio:
                 lines.append("")
-                lines.append(_ratio_summary(stats, fault, paths, by_kind))
+                lines += [_ratio_summary(stats, fault, paths, by_kind, d) for d in pairs]
             lines.append("")
     return "\n".join(lines)
 
@@ -1070,33 +1090,39 @@ def _ratio_summary(
     stats: Mapping[tuple[str, str, str], Mapping[str, Any]],
     fault: str,
     paths: Sequence[str],
-    by_kind: Mapping[str, str],
+    by_kind: Mapping[tuple[str, bool], str],
+    damped: bool = False,
 ) -> str:
     """One line under a set's table: the largest and the mean hybrid / PD-comp ratio over its
-    paths (path and trajectory), so "on every path" reads off the largest."""
+    paths (path and trajectory), so "on every path" reads off the largest; ``damped``: of the
+    damped pair."""
     parts = []
     for metric in ("path", "trajectory"):
-        ratios = {p: _ratio(stats, fault, p, by_kind, metric) for p in paths}
+        ratios = {p: _ratio(stats, fault, p, by_kind, metric, damped) for p in paths}
         known = {p: float(v) for p, v in ratios.items() if v != "--"}
         if not known:
             continue
         worst = max(known, key=known.__getitem__)
         parts.append(f"{metric} largest {known[worst]:.2f} ({worst}), mean "
                      f"{np.mean(list(known.values())):.2f}")  # fmt: skip
-    n = sum(1 for p in paths if _ratio(stats, fault, p, by_kind, "path") != "--")
-    return f"hybrid / PD-comp over {n} of {len(paths)} paths: " + "; ".join(parts or ["--"])
+    n = sum(1 for p in paths if _ratio(stats, fault, p, by_kind, "path", damped) != "--")
+    pair = "hybrid / PD-comp, both with damping," if damped else "hybrid / PD-comp"
+    return f"{pair} over {n} of {len(paths)} paths: " + "; ".join(parts or ["--"])
 
 
 def _ratio(
     stats: Mapping[tuple[str, str, str], Mapping[str, Any]],
     fault: str,
     path: str,
-    by_kind: Mapping[str, str],
+    by_kind: Mapping[tuple[str, bool], str],
     metric: str,
+    damped: bool = False,
 ) -> str:
-    """hybrid / PD-comp of the means of ``metric`` on one path ("--" when one has none)."""
-    h = (stats.get((fault, path, by_kind["hybrid"])) or {}).get("stats", {}).get(metric)
-    pc = (stats.get((fault, path, by_kind["pd_compensated"])) or {}).get("stats", {}).get(metric)
+    """hybrid / PD-comp (both ``damped`` or both not) of the means of ``metric`` on one path
+    ("--" when one has none)."""
+    h_name, pc_name = by_kind.get(("hybrid", damped)), by_kind.get(("pd_compensated", damped))
+    h = (stats.get((fault, path, h_name)) or {}).get("stats", {}).get(metric)
+    pc = (stats.get((fault, path, pc_name)) or {}).get("stats", {}).get(metric)
     return f"{h['mean'] / pc['mean']:.2f}" if h and pc and pc["mean"] > 0 else "--"
 
 
@@ -1293,9 +1319,7 @@ def write_report(
         "paths": {p: dict(path_configs[p]) for p in dict.fromkeys(r.path for r in results)},
         "scenarios": {f: scenarios.get(f) for f in dict.fromkeys(r.faults for r in results)},
         "daemon_configs": {
-            r.folder.name: yaml.safe_load(
-                (r.folder / "daemon.yaml").read_text()
-            )
+            r.folder.name: yaml.safe_load((r.folder / "daemon.yaml").read_text())
             for r in results
             if (r.folder / "daemon.yaml").exists()
         },
