@@ -36,14 +36,15 @@ from pathlib import Path
 from typing import Any
 
 from revnm.machine import load_machine
+from revnm_tools.commissioning_flow import CONTROLLERS as FLOW_CONTROLLERS
 from revnm_tools.commissioning_flow import (
-    CONTROLLERS,
     Budgets,
     Flow,
     StepFailedError,
     run_on_bench,
     tool,
 )
+from revnm_tools.path_sets import set_of
 
 GOALS = {
     "dead_zone_error": 0.02,  # command units
@@ -55,6 +56,16 @@ GOALS = {
     "tune_minutes": 30.0,  # machine min per controller
     "train_seconds": 600.0,
 }
+TABLE2_SETS = ("tuning", "shipped")
+"""The machine's Table 2 (the goals' paths): the paper's two circles, the line and the dig pass
+(placed in its workspace); the held-out paths are reported beside them."""
+CONTROLLERS = ("pd", "pd_compensated", "hybrid", "pd_compensated_damped", "hybrid_damped")
+"""Tuned and evaluated by the benchmark: the paper's three, and PD-comp and the hybrid with the
+damping option (revnm.control.damping), so that the table shows what the model buys apart from
+what damping buys."""
+PAIRS = {"paper": ("hybrid", "pd_compensated"),
+         "damped": ("hybrid_damped", "pd_compensated_damped")}  # fmt: skip
+"""hybrid / PD-comp ratio pairs; the goals are the paper pair's (issue 12)."""
 
 
 def _steps(steps: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -124,14 +135,16 @@ def summarise(flow: Flow, hil_machine: Path, compare: dict[str, Any]) -> dict[st
     gaps = {j: ceiling[j] - eta[j] for j in eta if j in ceiling}
     evaluation = json.loads((flow.work / "evaluation" / "report.json").read_text())
     table = _table(evaluation)
-    ratios = {}
-    for path, row in table.items():
-        hy, pc = row.get("hybrid"), row.get("pd_compensated")
-        if hy and pc:
-            ratios[path] = {
-                "path": hy["path"] / pc["path"],
-                "trajectory": hy["trajectory"] / pc["trajectory"],
-            }
+    ratios: dict[str, dict[str, dict[str, float]]] = {pair: {} for pair in PAIRS}
+    for pair, (hybrid, comp) in PAIRS.items():
+        for path, row in table.items():
+            hy, pc = row.get(hybrid), row.get(comp)
+            if hy and pc:
+                ratios[pair][path] = {
+                    "path": hy["path"] / pc["path"],
+                    "trajectory": hy["trajectory"] / pc["trajectory"],
+                }
+    goal_ratios = {p: r for p, r in ratios["paper"].items() if set_of(p) in TABLE2_SETS}
     tune_minutes = {k: _tuning_minutes(flow, k) for k in flow.controllers}
     # the model's training (the goal's), apart from loading, the report and the ceiling
     training_report = json.loads((flow.work / "model" / f"{flow.machine_name}.json").read_text())
@@ -141,10 +154,10 @@ def summarise(flow: Flow, hil_machine: Path, compare: dict[str, Any]) -> dict[st
         "dead_zone": compare["worst_dead_zone_error"] <= GOALS["dead_zone_error"],
         "rate": compare["worst_rate_error"] <= GOALS["rate_error"],
         "eta_within_ceiling": bool(gaps) and all(g <= GOALS["eta_gap"] for g in gaps.values()),
-        "trajectory_ratio": bool(ratios)
-        and all(r["trajectory"] <= GOALS["trajectory_ratio"] for r in ratios.values()),
-        "path_ratio": bool(ratios)
-        and all(r["path"] <= GOALS["path_ratio"] for r in ratios.values()),
+        "trajectory_ratio": bool(goal_ratios)
+        and all(r["trajectory"] <= GOALS["trajectory_ratio"] for r in goal_ratios.values()),
+        "path_ratio": bool(goal_ratios)
+        and all(r["path"] <= GOALS["path_ratio"] for r in goal_ratios.values()),
         "collect_hours": collect_hours <= GOALS["collect_hours"],
         "tune_minutes": all(m <= GOALS["tune_minutes"] for m in tune_minutes.values()),
         "train_seconds": train_s <= GOALS["train_seconds"],
@@ -164,7 +177,9 @@ def summarise(flow: Flow, hil_machine: Path, compare: dict[str, Any]) -> dict[st
         "train_s": train_s,
         "train_step_wall_s": steps["train"].wall_s,
         "table": table,
-        "ratios_hybrid_over_pd_compensated": ratios,
+        "ratios_hybrid_over_pd_compensated": ratios["paper"],
+        "ratios_damped_hybrid_over_damped_pd_compensated": ratios["damped"],
+        "goal_paths": sorted(goal_ratios),
         "goals": goals if all_done else None,
         "goal_limits": GOALS,
     }
@@ -172,6 +187,7 @@ def summarise(flow: Flow, hil_machine: Path, compare: dict[str, Any]) -> dict[st
 
 def markdown(report: dict[str, Any]) -> str:
     lines = [f"# Commissioning flow on {report['machine']}", ""]
+    names = list(dict.fromkeys(k for row in report.get("table", {}).values() for k in row))
     lines += ["| step | exit | wall s |", "| --- | --- | --- |"]
     lines += [f"| {n} | {s['exit_code']} | {s['wall_s']} |" for n, s in report["steps"].items()]
     if "failed" in report:
@@ -188,16 +204,20 @@ def markdown(report: dict[str, Any]) -> str:
               f"{report['model'].get('revnm.eta_ceiling')}, data "
               f"{report['collect_machine_hours']:.2f} machine h", "",
               "## Table 2 on the machine (RMSE cm, eq 33)", "",
-              "| path | " + " | ".join(CONTROLLERS) + " | hybrid / PD-comp |",
-              "| --- |" + " --- |" * (len(CONTROLLERS) + 1)]  # fmt: skip
+              "path / trajectory per controller; the ratios hybrid / PD-comp (the goals': the "
+              "paper pair on the Table 2 paths) and the same with damping", "",
+              "| path | set | " + " | ".join(names) + " | hybrid / PD-comp | damped pair |",
+              "| --- | --- |" + " --- |" * (len(names) + 2)]  # fmt: skip
     for path, row in report["table"].items():
         cells = []
-        for k in CONTROLLERS:
+        for k in names:
             c = row.get(k)
             cells.append(f"{c['path'] * 100:.2f} / {c['trajectory'] * 100:.2f}" if c else "-")
-        r = report["ratios_hybrid_over_pd_compensated"].get(path)
-        ratio = f"{r['path']:.2f} / {r['trajectory']:.2f}" if r else "-"
-        lines.append(f"| {path} | " + " | ".join(cells) + f" | {ratio} |")
+        for key in ("ratios_hybrid_over_pd_compensated",
+                    "ratios_damped_hybrid_over_damped_pd_compensated"):  # fmt: skip
+            r = report.get(key, {}).get(path)
+            cells.append(f"{r['path']:.2f} / {r['trajectory']:.2f}" if r else "-")
+        lines.append(f"| {path} | {set_of(path)} | " + " | ".join(cells) + " |")
     lines += ["", "## Goals", ""]
     goals = report["goals"]
     if goals is None:
@@ -223,7 +243,10 @@ async def _main(args: argparse.Namespace) -> int:
         if args.report_only:
             flow = Flow.load(out)
         else:
-            flow = await run_on_bench(out, Path(hil_machine), budgets, seed=args.seed)
+            flow = await run_on_bench(
+                out, Path(hil_machine), budgets, seed=args.seed,
+                controllers=args.controllers or (FLOW_CONTROLLERS if args.quick else CONTROLLERS),
+            )  # fmt: skip
         compare = await _compare(flow, Path(hil_machine))
         report = summarise(flow, Path(hil_machine), compare)
         code = 0 if report["goals"] is not None else 1
@@ -253,8 +276,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--train-seconds", type=float, default=None)
     p.add_argument("--sampler", choices=("sobol", "tpe"), default=None)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--report-only", action="store_true",
-                   help="report again on the flow run before in --out (no step is run)")
+    p.add_argument("--controllers", nargs="+", default=None,
+                   help="tuned and evaluated (tools/tune_gains.py names; default: the paper's "
+                   f"three with --quick, else {' '.join(CONTROLLERS)})")  # fmt: skip
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="report again on the flow run before in --out (no step is run)",
+    )
     return asyncio.run(_main(p.parse_args(argv)))
 
 
