@@ -110,6 +110,8 @@ class TelemetryWriter:
 
 
 def _cell(value: object) -> str:
+    if type(value) is float and value - value == 0.0:  # the fast path: a finite float
+        return repr(value)
     if value is None:
         return ""
     if isinstance(value, float):

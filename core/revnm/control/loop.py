@@ -144,24 +144,35 @@ class TickResult:
                 f"{tr.previous}->{tr.state}: {tr.reason}" for tr in self.transitions if tr.changed
             ),
         }
-        for i, j in enumerate(joints):
-            rec[f"q.{j}"] = float(m.q[i])
-            rec[f"qd.{j}"] = float(m.qd[i])
-            rec[f"u_applied.{j}"] = float(m.u_applied[i])
-            if self.reference is not None:
-                rec[f"q_ref.{j}"] = float(self.reference.q[i])
-                rec[f"qd_ref.{j}"] = float(self.reference.qd[i])
-            if self.output is not None:
-                rec[f"u_requested.{j}"] = float(self.output.u[i])
-                for name, part in self.output.components.items():
-                    rec[f"{name}.{j}"] = float(part[i])
-                for name, value in self.output.observations.items():
-                    rec[f"{name}.{j}"] = float(value[i])
-            if self.limited is not None:
-                rec[f"u.{j}"] = float(self.limited.u[i])
+        joints = tuple(joints)
+        per_joint = [("q", m.q), ("qd", m.qd), ("u_applied", m.u_applied)]
+        if self.reference is not None:
+            per_joint += [("q_ref", self.reference.q), ("qd_ref", self.reference.qd)]
+        if self.output is not None:
+            per_joint.append(("u_requested", self.output.u))
+            per_joint += self.output.components.items()
+            per_joint += self.output.observations.items()
+        if self.limited is not None:
+            per_joint.append(("u", self.limited.u))
+        for name, values in per_joint:
+            # float() of each: the values of numpy arrays of any float type, as Python floats
+            keys = _keys(name, joints)
+            for k, v in zip(keys, np.asarray(values).tolist()[: len(keys)], strict=True):
+                rec[k] = float(v)
         if self.reference is not None and self.reference.p is not None:
             rec["p_ref.x"], rec["p_ref.y"] = (float(v) for v in self.reference.p)
         return rec
+
+
+_KEY_CACHE: dict[tuple[str, tuple[str, ...]], tuple[str, ...]] = {}
+
+
+def _keys(name: str, joints: tuple[str, ...]) -> tuple[str, ...]:
+    """The record keys ``<name>.<joint>`` of ``joints`` (built once per name and joints)."""
+    found = _KEY_CACHE.get((name, joints))
+    if found is None:
+        found = _KEY_CACHE[(name, joints)] = tuple(f"{name}.{j}" for j in joints)
+    return found
 
 
 class ControlLoop:
