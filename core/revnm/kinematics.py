@@ -102,6 +102,15 @@ class Kinematics:
         ]
 
     @property
+    def lengths(self) -> tuple[float, ...]:
+        """:attr:`link_length` as Python floats, m (cached: the real-time path's form)."""
+        cached = self.__dict__.get("_lengths")
+        if cached is None:
+            cached = tuple(self.link_length.tolist())
+            object.__setattr__(self, "_lengths", cached)
+        return cached
+
+    @property
     def _geometry(self) -> tuple[tuple[float, float, float, float, float], ...]:
         """Per joint (a, b, offset, sign, closed_length) as Python floats (cached)."""
         cached = self.__dict__.get("_geometry_floats")

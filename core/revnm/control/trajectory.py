@@ -166,10 +166,11 @@ class Trajectory(Protocol):
     def sample(self, t: float) -> Reference: ...
 
 
-Floats = tuple[float, ...]
+Floats = SequenceABC[float]
 Sample = tuple[Floats, Floats, Floats, Floats, Floats | None, Floats | None]
-"""A reference in Python floats: (q, qd, qdd, qddd, p, pd), each a tuple per joint (p, pd:
-(x, y) or None). The real-time form the tasks of this module compute (``_floats``)."""
+"""A reference in Python floats: (q, qd, qdd, qddd, p, pd), each a tuple or list per joint
+(p, pd: (x, y) or None; never changed once made). The real-time form the tasks of this
+module compute (``_floats``)."""
 
 
 def _floats(traj: Trajectory, t: float) -> Sample:
@@ -210,11 +211,11 @@ def sample_time_scaled(traj: Trajectory, t: float, rate: float, rate_dot: float)
         r, rd = float(rate), float(rate_dot)
         r2, r3, k = r * r, r * r * r, 3.0 * r * rd
         qd, qdd, qddd = (
-            tuple(v * r for v in qd),
-            tuple(a * r2 + v * rd for a, v in zip(qdd, qd, strict=True)),
-            tuple(j * r3 + a * k for j, a in zip(qddd, qdd, strict=True)),
+            [v * r for v in qd],
+            [a * r2 + v * rd for a, v in zip(qdd, qd, strict=True)],
+            [j * r3 + a * k for j, a in zip(qddd, qdd, strict=True)],
         )
-        pd = None if pd is None else tuple(v * r for v in pd)
+        pd = None if pd is None else [v * r for v in pd]
     return _reference((q, qd, qdd, qddd, p, pd))
 
 
@@ -273,23 +274,17 @@ def _joints_from_tip(
     if abs(det) < 1e-9:
         raise ValueError("arm fully stretched: the tip Jacobian is singular")
     a00, a01, a10, a11 = -l1 * s1, -l2 * s2, l1 * c1, l2 * c2
-
-    def solve(bx: float, by: float) -> tuple[float, float]:
-        return (a11 * bx - a01 * by) / det, (a00 * by - a10 * bx) / det
-
-    w1, w2 = solve(pd[0], pd[1])
-    b = (
-        pdd[0] + l1 * w1 * w1 * c1 + l2 * w2 * w2 * c2,
-        pdd[1] + l1 * w1 * w1 * s1 + l2 * w2 * w2 * s2,
-    )
-    al1, al2 = solve(*b)
+    # each solve A (x1, x2) = (bx, by): x1 = (a11 bx - a01 by) / det, x2 = (a00 by - a10 bx) / det
+    bx, by = pd[0], pd[1]
+    w1, w2 = (a11 * bx - a01 * by) / det, (a00 * by - a10 * bx) / det
+    bx = pdd[0] + l1 * w1 * w1 * c1 + l2 * w2 * w2 * c2
+    by = pdd[1] + l1 * w1 * w1 * s1 + l2 * w2 * w2 * s2
+    al1, al2 = (a11 * bx - a01 * by) / det, (a00 * by - a10 * bx) / det
     k1, k2 = 3.0 * w1 * al1, 3.0 * w2 * al2
     j1, j2 = w1**3, w2**3
-    b = (
-        pddd[0] + l1 * (k1 * c1 - j1 * s1) + l2 * (k2 * c2 - j2 * s2),
-        pddd[1] + l1 * (k1 * s1 + j1 * c1) + l2 * (k2 * s2 + j2 * c2),
-    )
-    je1, je2 = solve(*b)
+    bx = pddd[0] + l1 * (k1 * c1 - j1 * s1) + l2 * (k2 * c2 - j2 * s2)
+    by = pddd[1] + l1 * (k1 * s1 + j1 * c1) + l2 * (k2 * s2 + j2 * c2)
+    je1, je2 = (a11 * bx - a01 * by) / det, (a00 * by - a10 * bx) / det
     return (q1, q2), (w1, w2 - w1), (al1, al2 - al1), (je1, je2 - je1), p, pd
 
 
@@ -304,9 +299,9 @@ def _with_tip(
 
 def _with_tip_floats(kin: Kinematics, q: Floats, qd: Floats, qdd: Floats, qddd: Floats) -> Sample:
     """:func:`_with_tip` in floats (two links; other chains through numpy). Real-time path."""
-    lengths = kin.link_length
-    if len(q) == 2 and lengths.size == 2:
-        p, pd = _tip_floats(float(lengths[0]), float(lengths[1]), q, qd)
+    lengths = kin.lengths
+    if len(q) == 2 and len(lengths) == 2:
+        p, pd = _tip_floats(lengths[0], lengths[1], q, qd)
     else:
         qa = np.array(q)
         p = tuple(kin.tip_position(qa).tolist())
@@ -434,8 +429,8 @@ class _CartesianTask:
         return tuple(tuple(np.asarray(a, float).tolist()) for a in self.tip(t))  # type: ignore[return-value]
 
     def _floats(self, t: float) -> Sample:
-        lengths = self.kin.link_length
-        return _joints_from_tip(float(lengths[0]), float(lengths[1]), *self.tip_floats(t))
+        l1, l2 = self.kin.lengths
+        return _joints_from_tip(l1, l2, *self.tip_floats(t))
 
     def sample(self, t: float) -> Reference:
         """Real-time path."""
@@ -820,11 +815,11 @@ class Ramped:
         k2, k3, k = s1 * s1, s1 * s1 * s1, 3.0 * s1 * s2
         return (
             q,
-            tuple(v * s1 for v in qd),
-            tuple(a * k2 + v * s2 for a, v in zip(qdd, qd, strict=True)),
-            tuple(j * k3 + a * k + v * s3 for j, a, v in zip(qddd, qdd, qd, strict=True)),
+            [v * s1 for v in qd],
+            [a * k2 + v * s2 for a, v in zip(qdd, qd, strict=True)],
+            [j * k3 + a * k + v * s3 for j, a, v in zip(qddd, qdd, qd, strict=True)],
             p,
-            None if pd is None else tuple(v * s1 for v in pd),
+            None if pd is None else [v * s1 for v in pd],
         )
 
     def sample(self, t: float) -> Reference:
