@@ -15,7 +15,7 @@ from tests.core.test_control_hybrid import ChainModel
 
 from revnm.config import ConfigError
 from revnm.control.controllers import PDController, controller_from_config
-from revnm.control.damping import P_REF, PressureFeedback, ResidualObserver
+from revnm.control.damping import P_REF, ErrorIntegrator, PressureFeedback, ResidualObserver
 from revnm.control.estimation import Measurement
 from revnm.control.hybrid import HybridController
 from revnm.control.trajectory import Reference
@@ -174,3 +174,34 @@ def test_components_add_up_to_the_command_with_both_options() -> None:
     assert abs(parts["disturbance"][1]) < 1e-9  # the arm stands as predicted
     c.reset()
     assert not np.any(c.observer.estimate)
+
+
+def test_the_integral_removes_a_standing_error_and_does_not_wind_up() -> None:
+    integ = ErrorIntegrator(np.array([4.0, 4.0]), np.array([0.2, 0.2]), period=T)
+    err = np.array([0.01, -0.01])  # rad, a standing error under a constant load
+    for _ in range(20):  # 1 s: ki * e * t
+        w = integ.update(err, T)
+    np.testing.assert_allclose(w, [0.04, -0.04])
+    for _ in range(20):
+        assert np.array_equal(integ.update(err, T, hold=True), w)  # the start logic holds it
+    assert np.array_equal(integ.update(err, 10 * T), w)  # a gap of lost states: not integrated
+    for _ in range(400):  # 20 s more: clamped at its share of the command
+        w = integ.update(err, T)
+    np.testing.assert_allclose(w, [0.2, -0.2])
+    w = integ.update(-err, T)  # the error reverses: it unwinds at once, from the clamp
+    np.testing.assert_allclose(w, [0.2 - 4.0 * 0.01 * T, -0.2 + 4.0 * 0.01 * T])
+
+
+def test_the_integral_in_the_loop_closes_a_pd_offset_under_a_constant_disturbance() -> None:
+    def run(section: dict) -> float:
+        c = controller_from_config(section, MACHINE)
+        q = np.array([0.3, -1.5])
+        target = Reference.at_rest(q + np.array([0.0, 0.0]))
+        for k in range(400):  # 20 s: a joint whose rate is 0.5 (u - 0.02) rad/s per unit u
+            out = c.update(target, _measure(k * T, q, None), T)
+            q = q + T * 0.5 * (np.clip(out.u, -1, 1) * c.direction - 0.02)
+        return float(np.max(np.abs(q - target.q)))
+
+    pd = {"kind": "pd", "kp": 5.0, "kd": 0.0}
+    assert run(pd) == pytest.approx(0.02 / 5.0, rel=0.05)  # the PD's standing error: 4 mrad
+    assert run(dict(pd, ki=2.0)) < 1e-4

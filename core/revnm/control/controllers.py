@@ -42,7 +42,9 @@ import numpy as np
 from revnm.config import ConfigError, Section
 from revnm.control._config import per_joint_pairs, per_joint_values
 from revnm.control.damping import (
+    ErrorIntegrator,
     PressureFeedback,
+    error_integrator_from_config,
     pressure_feedback_from_config,
     residual_observer_from_config,
 )
@@ -200,17 +202,25 @@ class PDController:
     observation_names: tuple[str, ...] = ()
 
     def __init__(
-        self, gains: PDGains, direction: FloatArray, *, damping: PressureFeedback | None = None
+        self,
+        gains: PDGains,
+        direction: FloatArray,
+        *,
+        damping: PressureFeedback | None = None,
+        integrator: ErrorIntegrator | None = None,
     ) -> None:
         self.gains = gains
         self.direction = np.asarray(direction, dtype=float)
+        self.integrator = integrator if integrator is not None and integrator.active else None
         self.set_damping(damping)
 
     def set_damping(self, damping: PressureFeedback | None) -> None:
         """Add (or, with None, remove) the dynamic pressure feedback of
-        :mod:`revnm.control.damping` on the valve side: component ``damping``. Not real-time."""
+        :mod:`revnm.control.damping` on the valve side: component ``damping`` (and, with an
+        integrator, component ``integral``). Not real-time."""
         self.damping = damping if damping is not None and damping.active else None
         names = type(self).component_names
+        names = (*names, "integral") if self.integrator is not None else names
         self.component_names = (*names, "damping") if self.damping is not None else names
 
     @classmethod
@@ -222,6 +232,8 @@ class PDController:
         measurement)."""
         if self.damping is not None:
             self.damping.reset()
+        if self.integrator is not None:
+            self.integrator.reset()
 
     def _pd(self, ref: Reference, m: Measurement) -> dict[str, FloatArray]:
         g, d = self.gains, self.direction
@@ -242,8 +254,26 @@ class PDController:
         """Real-time path."""
         parts = self._pd(reference, measurement)
         v = parts["proportional"] + parts["derivative"] + parts["feedforward"]
+        v = self._integrated(v, parts, reference, measurement, dt, hold_integrators)
         u = self._damped(self._output(v, parts), parts, measurement, dt)
         return ControlOutput(u, parts)
+
+    def _integrated(
+        self,
+        v: FloatArray,
+        parts: dict[str, FloatArray],
+        ref: Reference,
+        m: Measurement,
+        dt: float,
+        hold: bool,
+    ) -> FloatArray:
+        """``v`` plus the integral action (valve side of the joint-space sum, like the PD),
+        when configured. Real-time path."""
+        if self.integrator is None:
+            return v
+        w = self.integrator.update(ref.q - m.q, dt, hold=hold)
+        parts["integral"] = i = self.direction * w
+        return v + i
 
     def _output(self, v: FloatArray, parts: dict[str, FloatArray]) -> FloatArray:
         """The command from the PD sum ``v`` (subclasses shape it, adding their parts)."""
@@ -347,8 +377,9 @@ class DeadZoneCompensatedPD(PDController):
         *,
         scale: float | FloatArray = 1.0,
         damping: PressureFeedback | None = None,
+        integrator: ErrorIntegrator | None = None,
     ) -> None:
-        super().__init__(gains, direction, damping=damping)
+        super().__init__(gains, direction, damping=damping, integrator=integrator)
         scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
         if np.any(~((scale >= 0.0) & (scale <= 1.0))):
             raise ValueError(f"scale must be in [0, 1], got {scale}")
@@ -424,7 +455,8 @@ def controller_from_config(
     (:mod:`revnm.control.damping`, :data:`~revnm.control.damping.DAMPING_KEYS`; off by
     default): ``pressure_gain`` (command per 100 bar, one number or per joint) and
     ``pressure_cutoff`` (Hz, default 0.5) for every kind; ``disturbance_gain`` (u s/rad) and
-    ``disturbance_cutoff`` (Hz, default 1) for ``hybrid``.
+    ``disturbance_cutoff`` (Hz, default 1) for ``hybrid``; integral action for every kind:
+    ``ki`` (u per rad s) and ``integral_limit`` (command units, default 0.2).
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -440,10 +472,12 @@ def controller_from_config(
         per_joint_values(sec, "kff", joints, base.kff, ge=0.0),
     )
     direction = joint_directions(Kinematics.from_machine(machine))
-    damping = pressure_feedback_from_config(sec, machine, period=machine.sampling_period)
+    period = machine.sampling_period
+    damping = pressure_feedback_from_config(sec, machine, period=period)
+    integrator = error_integrator_from_config(sec, machine, period=period)
     if kind == "pd":
         sec.done()
-        return PDController(gains, direction, damping=damping)
+        return PDController(gains, direction, damping=damping, integrator=integrator)
     dz0, hw0 = _dead_zone_defaults(sec, machine, kind, measured)
     try:
         params = DeadZoneParams(
@@ -457,8 +491,12 @@ def controller_from_config(
     scale = per_joint_values(sec, "scale", joints, scale0, ge=0.0, le=1.0)
     if kind == "pd_compensated":
         sec.done()
-        return DeadZoneCompensatedPD(gains, direction, params, scale=scale, damping=damping)
-    return _hybrid_from_config(sec, machine, model, gains, direction, params, scale, damping)
+        return DeadZoneCompensatedPD(
+            gains, direction, params, scale=scale, damping=damping, integrator=integrator
+        )
+    return _hybrid_from_config(
+        sec, machine, model, gains, direction, params, scale, damping, integrator
+    )
 
 
 def _dead_zone_defaults(
@@ -503,6 +541,7 @@ def _hybrid_from_config(
     params: DeadZoneParams,
     scale: FloatArray,
     damping: PressureFeedback | None,
+    integrator: ErrorIntegrator | None,
 ) -> PDController:
     from revnm.control import hybrid  # noqa: PLC0415 (hybrid builds on this module)
 
@@ -537,6 +576,7 @@ def _hybrid_from_config(
             limits=limits,
             damping=damping,
             observer=observer,
+            integrator=integrator,
         )
     except hybrid.ModelMismatchError as exc:
         source = getattr(model, "path", None)  # the daemon's model names its file

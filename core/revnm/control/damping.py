@@ -39,6 +39,19 @@ estimate d (rad/s), and the correction in joint space is
 A tick without a residual (no prediction: model fault, start, lost state) holds d and decays
 it over the filter's time constant.
 
+**Integral action** (:class:`ErrorIntegrator`, every kind). The slow part of the path error
+(below 0.2 Hz: the feedforward's mismatch with a load that changes over the path, a valve
+that runs slow in one direction) is what a PD leaves as a standing error. The classical
+remedy, an integral of the joint error, in joint space beside the PD (through the dead-zone
+inverse like it):
+
+    w_i = ki * integral(q_ref - q) dt,   |w_i| <= integral_limit
+
+with anti-windup: the integral is frozen while the start logic holds integrators (the
+machine has not started to move: its error is the swashplate's delay, not a disturbance)
+and across a gap of lost states, and clamped so its share of the command stays within
+``integral_limit``.
+
 Real-time path: :meth:`PressureFeedback.update` and :meth:`ResidualObserver.update` (a few
 numpy operations on (n,) arrays, no allocation beyond their results).
 """
@@ -56,8 +69,10 @@ from revnm.machine import MachineDescription
 __all__ = [
     "DAMPING_KEYS",
     "P_REF",
+    "ErrorIntegrator",
     "PressureFeedback",
     "ResidualObserver",
+    "error_integrator_from_config",
     "high_pass_coefficient",
     "pressure_feedback_from_config",
     "residual_observer_from_config",
@@ -78,6 +93,8 @@ DAMPING_KEYS = {
     "pressure_cutoff": "Hz, the high pass's corner (0: plain pressure feedback), per joint",
     "disturbance_gain": "u s/rad on the model's unpredicted rate (hybrid only; 0: off), per joint",
     "disturbance_cutoff": "Hz, the disturbance estimate's low-pass corner (hybrid only)",
+    "ki": "u per rad s of integrated joint error (0: off), per joint",
+    "integral_limit": "command units, the bound of the integral's share of u, per joint",
 }
 """The controller section's damping keys (module docstring)."""
 
@@ -184,6 +201,54 @@ class ResidualObserver:
         target = np.where(seen, residual / self.period, 0.0)
         self.estimate = self.estimate + alpha * (target - self.estimate)
         return -self.gain * self.estimate
+
+
+class ErrorIntegrator:
+    """The integral of the joint error with anti-windup (module docstring).
+
+    ki: (n,) u per rad s; limit: (n,) command units; period: s, the nominal sampling period
+    (a longer gap than :data:`MAX_GAP_PERIODS` periods is not integrated)."""
+
+    def __init__(self, ki: FloatArray, limit: FloatArray, *, period: float) -> None:
+        self.ki = np.asarray(ki, dtype=float)
+        self.limit = np.asarray(limit, dtype=float)
+        if np.any(~np.isfinite(self.ki)) or np.any(self.ki < 0.0):
+            raise ValueError(f"ki must be finite and >= 0, got {self.ki}")
+        if np.any(~(self.limit > 0.0)) or np.any(~np.isfinite(self.limit)):
+            raise ValueError(f"integral_limit must be finite and > 0, got {self.limit}")
+        if not period > 0.0:
+            raise ValueError(f"period must be > 0 s, got {period}")
+        self.period = period
+        self.reset()
+
+    @property
+    def active(self) -> bool:
+        return bool(np.any(self.ki > 0.0))
+
+    def reset(self) -> None:
+        self.output = np.zeros(self.ki.size)  #: w_i, u (joint space)
+
+    def update(self, error: FloatArray, dt: float, *, hold: bool = False) -> FloatArray:
+        """w_i (n,) (u, joint space, + raises q) after integrating ``error`` (rad, q_ref - q)
+        over ``dt`` s, unless ``hold`` or a gap. Real-time path."""
+        if not hold and 0.0 < dt <= MAX_GAP_PERIODS * self.period:
+            step = np.where(np.isfinite(error), self.ki * error * dt, 0.0)
+            self.output = np.clip(self.output + step, -self.limit, self.limit)
+        return self.output
+
+
+def error_integrator_from_config(
+    sec: Section, machine: MachineDescription, *, period: float
+) -> ErrorIntegrator | None:
+    """The controller section's ``ki`` / ``integral_limit`` (defaults 0 and 0.2), or None
+    when ki is 0 for every joint."""
+    joints = machine.joint_names
+    n = len(joints)
+    ki = per_joint_values(sec, "ki", joints, np.zeros(n), ge=0.0, le=1000.0)
+    limit = per_joint_values(sec, "integral_limit", joints, np.full(n, 0.2), gt=0.0, le=1.0)
+    if not np.any(ki > 0.0):
+        return None
+    return ErrorIntegrator(ki, limit, period=period)
 
 
 def _area_ratio(machine: MachineDescription) -> FloatArray:

@@ -86,7 +86,7 @@ from revnm.control.controllers import (
     DeadZoneParams,
     PDGains,
 )
-from revnm.control.damping import PressureFeedback, ResidualObserver
+from revnm.control.damping import ErrorIntegrator, PressureFeedback, ResidualObserver
 from revnm.control.estimation import DerivativeEstimator, Measurement
 from revnm.control.features import FeatureError, FeatureHistory, FeatureLayout
 from revnm.control.trajectory import Reference
@@ -274,9 +274,12 @@ class HybridController(DeadZoneCompensatedPD):
         limits: HybridLimits | None = None,
         damping: PressureFeedback | None = None,
         observer: ResidualObserver | None = None,
+        integrator: ErrorIntegrator | None = None,
     ) -> None:
         self.observer = observer if observer is not None and observer.active else None
-        super().__init__(gains, direction, params, scale=scale, damping=damping)
+        super().__init__(
+            gains, direction, params, scale=scale, damping=damping, integrator=integrator
+        )
         self.backstepping = backstepping
         self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)
         self.limits = limits or HybridLimits()
@@ -382,6 +385,7 @@ class HybridController(DeadZoneCompensatedPD):
             self._in_fault = False
         parts["inversion"] = inversion
         v = parts["proportional"] + parts["derivative"] + parts["feedforward"] + inversion
+        v = self._integrated(v, parts, reference, m, dt, hold_integrators)
         if self.observer is not None:  # the model's unpredicted rate, fed back (damping.py)
             parts["disturbance"] = w = self.direction * self.observer.update(residual, dt)
             v = v + w
