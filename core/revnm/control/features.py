@@ -230,6 +230,8 @@ class FeatureHistory:
         self._gather = [(newest - lay.lags) * width + lay.columns for lay in self.layouts]
         # the command columns (u of every joint): a basic slice of a row
         self._u_columns = slice(3, self._per * n, self._per)
+        # the newest x1, x2, x3 per joint: a view of the ring's last row, made once
+        self._newest_states = self._rows[-1, : self._per * n].reshape(n, self._per)[:, :3]
         self._count = 0
         self._needed = max(self.depth, window)
         self._t: float | None = None
@@ -315,9 +317,9 @@ class FeatureHistory:
         return self._rows[-1]
 
     def newest_states(self) -> FloatArray:
-        """(J, 3) view of the newest x1, x2, x3 per joint (rad, rad/s, rad/s^2)."""
-        n = len(self.joints)
-        return self._rows[-1, : self._per * n].reshape(n, self._per)[:, :3]
+        """(J, 3) view of the newest x1, x2, x3 per joint (rad, rad/s, rad/s^2); it shows the
+        newest sample of the moment (the next push changes what it reads)."""
+        return self._newest_states
 
     def gather(self, index: int) -> FloatArray:
         """h (F,) of layout ``index`` at the newest sample (NaN where a channel is missing):
