@@ -42,7 +42,8 @@ control:                      # revnm.control.ControlLoop.from_config
     # Damping (revnm.control.damping; off by default, any kind): pressure_gain (command per
     # 100 bar of high-passed load pressure p_cap - A_rod/A_cap p_rod, one number or per joint),
     # pressure_cutoff (Hz, 0.5); hybrid only: disturbance_gain (u s/rad on the forward model's
-    # unpredicted rate), disturbance_cutoff (Hz, 1). Tuned variants: configs/tuned/*_damped.yaml
+    # unpredicted rate), disturbance_cutoff (Hz, 1); any kind: ki (u per rad s of integrated
+    # error), integral_limit (its share of u, 0.2). Tuned variants: configs/tuned/*_damped.yaml
   # Optional sections, defaults documented in revnm.control: approach, limits, start, checks,
   # estimator and the motion monitor (stuck sensor or valve, failed pump: a latched fault):
   # monitor: {max_error: 0.15, error_time: 0.25, stall_time: 3.0, hard_command: 0.4,
