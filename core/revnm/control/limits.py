@@ -195,15 +195,17 @@ class CommandLimiter:
             saturated.append(clipped != soft)
             rate_limited.append(value != clipped)
             out.append(value)
-        limited = np.array(out)
-        self._previous = limited
+        # two array builds instead of five: the fields are rows (views) of these
+        values = np.array((out, scales))
+        flags = np.array((invalid, saturated, rate_limited))
+        self._previous = values[0]
         return LimitedCommand(
-            u=limited,
+            u=values[0],
             requested=requested,
-            soft_scale=np.array(scales),
-            saturated=np.array(saturated),
-            rate_limited=np.array(rate_limited),
-            invalid=np.array(invalid),
+            soft_scale=values[1],
+            saturated=flags[1],
+            rate_limited=flags[2],
+            invalid=flags[0],
         )
 
 
