@@ -191,16 +191,17 @@ def _floats(traj: Trajectory, t: float) -> Sample:
 
 
 def _reference(f: Sample) -> Reference:
-    """The :class:`Reference` of a float sample (its arrays built once). Real-time path."""
+    """The :class:`Reference` of a float sample: its joint arrays are the rows (views) of one
+    array built once, the tip's of another (nothing changes a Reference's arrays).
+    Real-time path."""
     q, qd, qdd, qddd, p, pd = f
-    return Reference(
-        np.array(q),
-        np.array(qd),
-        np.array(qdd),
-        np.array(qddd),
-        None if p is None else np.array(p),
-        None if pd is None else np.array(pd),
-    )
+    joint = np.array((q, qd, qdd, qddd))
+    if p is None or pd is None:
+        tip = (None if p is None else np.array(p), None if pd is None else np.array(pd))
+    else:
+        both = np.array((p, pd))
+        tip = (both[0], both[1])
+    return Reference(joint[0], joint[1], joint[2], joint[3], *tip)
 
 
 def sample_time_scaled(traj: Trajectory, t: float, rate: float, rate_dot: float) -> Reference:
