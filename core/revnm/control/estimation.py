@@ -232,8 +232,8 @@ class MeasurementFilter:
     def update_from_state(self, state: StateMessage) -> Measurement:
         """One sample from an accepted state message. Real-time path."""
         joints = self.joints
-        q = np.array([state.q[j] for j in joints], dtype=float)
-        u = np.array([state.u[j] for j in joints], dtype=float)
+        # angles and commands as the rows (views) of one array: one build instead of two
+        q, u = np.array(([state.q[j] for j in joints], [state.u[j] for j in joints]), float)
         pressures = None
         if state.p is not None:
             p = state.p
