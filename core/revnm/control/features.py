@@ -228,6 +228,9 @@ class FeatureHistory:
         self._flat = self._rows.reshape(-1)
         newest, width = self._rows.shape[0] - 1, self._rows.shape[1]
         self._gather = [(newest - lay.lags) * width + lay.columns for lay in self.layouts]
+        self._gather_all = np.concatenate(self._gather)
+        ends = np.cumsum([len(lay.names) for lay in self.layouts]).tolist()
+        self._splits = list(zip([0, *ends[:-1]], ends, strict=True))
         # the command columns (u of every joint): a basic slice of a row
         self._u_columns = slice(3, self._per * n, self._per)
         # the newest x1, x2, x3 per joint: a view of the ring's last row, made once
@@ -325,3 +328,10 @@ class FeatureHistory:
         """h (F,) of layout ``index`` at the newest sample (NaN where a channel is missing):
         ``layouts[index].gather(rows, newest)``, as one index into the flat ring."""
         return self._flat[self._gather[index]]
+
+    def gather_all(self) -> tuple[FloatArray, list[tuple[int, int]]]:
+        """Every layout's h at the newest sample in one array (layout order: the
+        concatenation of ``gather(i)``, from one fancy index) and each layout's (start, end)
+        in it: for a caller that checks or clips the inputs of all joints at once. A fresh
+        array. Real-time path."""
+        return self._flat[self._gather_all], self._splits
