@@ -36,7 +36,9 @@ def test_ceiling_learns_the_angle_change() -> None:
         state_set=ceiling_state_set(4),
     )
     # a fixed number of epochs, not a time budget: the same result on a busy computer
-    out = predictability_ceiling(ts, min_change=7e-4, width=64, time_budget=None, epochs=30)
+    out = predictability_ceiling(
+        ts, min_change=7e-4, width=64, time_budget=None, epochs=30, threads=1
+    )
     for joint, r in out.items():
         assert r["epochs"] == 30 and r["best_val_mse"] > 0
         # better than the naive forecast "the next change is the last one"

@@ -54,12 +54,14 @@ def test_gain_is_soft_clamped(model: JointRevNM) -> None:
 
 
 def test_bidirectional_training_fits_a_known_affine_plant() -> None:
-    """dx3 = f(h) + g(h) u with g > 0: a few hundred Adam steps bring both losses down."""
+    """dx3 = f(h) + g(h) u with g > 0: two hundred Adam steps bring both losses down."""
     torch.manual_seed(3)
     model = JointRevNM(features=3, clamp=1.0)
     generator = torch.Generator().manual_seed(4)
-    h = torch.rand(4096, 3, generator=generator)
-    x2, x3, u = h[:, 1], h[:, 2], torch.rand(4096, generator=generator)
+    # 1024 points and 200 steps (were 4096 and 400, same bounds): loss_y falls to 2e-4 and
+    # loss_x to 3e-4 of the first loss (bound 0.02), loss_y to 3e-5 (bound 1e-3)
+    h = torch.rand(1024, 3, generator=generator)
+    x2, x3, u = h[:, 1], h[:, 2], torch.rand(1024, generator=generator)
     dx = (
         x2 + 0.1 * h[:, 0],
         x3 - 0.2 * h[:, 0],
@@ -67,7 +69,7 @@ def test_bidirectional_training_fits_a_known_affine_plant() -> None:
     )
     optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = None
-    for _ in range(400):
+    for _ in range(200):
         loss_y, loss_x = bidirectional_losses(model, h, x2, x3, u, dx)
         loss = loss_y + loss_x
         first = first if first is not None else loss.item()
