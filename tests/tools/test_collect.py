@@ -13,7 +13,7 @@ import pytest
 
 from revnm.commissioning import parse_commissioning
 from revnm.control.derived import derive_defaults
-from revnm.control.trajectory import ApproachLimits, with_approach
+from revnm.control.trajectory import ApproachLimits, task_from_config, with_approach
 from revnm.kinematics import Kinematics
 from revnm.machine import load_machine
 from revnm_tools.collect import (
@@ -42,9 +42,10 @@ def _arrays(config: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_tasks_are_deterministic_in_the_seed() -> None:
-    a, b = random_spline_task(120.0, 3), random_spline_task(120.0, 3)
-    assert a == b
-    assert random_spline_task(120.0, 4) != a
+    # 30 s tasks: determinism does not need long ones (each draw runs the daemon's check)
+    a, b = random_spline_task(30.0, 3), random_spline_task(30.0, 3)
+    assert a == b and len(a["waypoints"]) > 3
+    assert random_spline_task(30.0, 4) != a
     assert session_seeds(0, 1) == session_seeds(0, 1) != session_seeds(0, 2)
     assert session_seeds(0, 1) != session_seeds(1, 1)
 
@@ -52,7 +53,8 @@ def test_tasks_are_deterministic_in_the_seed() -> None:
 @pytest.mark.parametrize("seed", range(6))
 def test_tasks_stay_inside_the_limits_and_bounds(seed: int) -> None:
     dist = DIST
-    config = random_spline_task(300.0, seed, dist)  # checked by task_from_config inside
+    # random_spline_task runs the daemon's check (task_from_config) on this config inside
+    config = random_spline_task(300.0, seed, dist)
     times, q = _arrays(config)
     lo, hi = KIN.soft_joint_limits()
     margin = np.array(dist.margin)
@@ -60,7 +62,9 @@ def test_tasks_stay_inside_the_limits_and_bounds(seed: int) -> None:
     gaps = np.diff(times)
     assert gaps.min() >= dist.min_gap - 1e-3
     assert 300.0 - 1e-3 <= times[-1] < 300.0 * 1.2  # repairs stretch, a little
-    traj = task_trajectory(config)  # raises if the daemon's check rejected it
+    # the same config with the same check again would cost as much as the draw: built
+    # unchecked here, the samples below check the limits and rates themselves
+    traj = task_from_config(config, KIN, MACHINE.joint_names, check=False)
     refs = [traj.sample(float(t)) for t in np.arange(0.0, traj.duration, 0.05)]
     qs = np.array([r.q for r in refs])
     qd = np.abs(np.array([r.qd for r in refs]))
