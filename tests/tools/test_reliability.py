@@ -90,16 +90,14 @@ async def _hil_alive_with_faults(tmp_path: Path, count: int) -> tuple[bool, int,
     return alive, code, hil.stderr_text()[-600:]
 
 
-async def test_hil_runs_a_scenario_of_63_faults(tmp_path: Path) -> None:
-    alive, code, log = await _hil_alive_with_faults(tmp_path, 63)
-    assert alive and code == 0, log
-
-
-async def test_hil_runs_a_scenario_of_64_faults(tmp_path: Path) -> None:
-    # found by the link-loss campaign: the record's fault_mask was a signed int64, and when
-    # fault 63 became active record.append raised OverflowError and the HIL stopped (exit 1)
-    alive, code, log = await _hil_alive_with_faults(tmp_path, 64)
-    assert alive and code == 0, log
+async def test_hil_runs_scenarios_of_63_and_64_faults(tmp_path: Path) -> None:
+    # 64: found by the link-loss campaign: the record's fault_mask was a signed int64, and
+    # when fault 63 became active record.append raised OverflowError and the HIL stopped
+    # (exit 1). The two HILs run side by side (their own files, ports and records).
+    for alive, code, log in await asyncio.gather(
+        _hil_alive_with_faults(tmp_path, 63), _hil_alive_with_faults(tmp_path, 64)
+    ):
+        assert alive and code == 0, log
 
 
 def test_a_scenario_of_more_faults_than_the_record_holds_is_refused_at_load(
