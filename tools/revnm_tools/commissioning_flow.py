@@ -62,7 +62,7 @@ class Budgets:
     def quick(cls) -> Budgets:
         """The CI size: minutes in all."""
         return cls(
-            collect_hours=0.05, session_minutes=3.0, train_seconds=5.0, tune_minutes=1.0,
+            collect_hours=0.03, session_minutes=3.0, train_seconds=5.0, tune_minutes=1.0,
             tune_evaluations=1, evaluate_paths=("simulation_circle",),
         )  # fmt: skip
 
