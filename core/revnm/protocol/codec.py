@@ -47,6 +47,7 @@ _UNPACK_LIMITS: Final = {
     "max_ext_len": 64,  # large enough to reach ext_hook (and be counted as ext_type)
 }
 _STATE: Final = "state"
+_STATE_KEYS: Final = frozenset(("v", "type", "epoch", "seq", "t", "q", "u", "status", "p", "pump"))
 _COMMAND: Final = "command"
 
 
@@ -258,20 +259,28 @@ def _optional(wire: Mapping[str, Any], key: str) -> Any:
     return wire.get(key)
 
 
+_STATE_REQUIRED: Final = ("epoch", "seq", "t", "q", "u", "status")
+
+
 def _state_from_wire(wire: Mapping[str, Any], version: object) -> StateMessage:
     pump = _optional(wire, "pump")
     if pump is not None:
         if not isinstance(pump, dict):
             raise DecodeError(DecodeReason.WRONG_TYPE, "pump")
         pump = (_required(pump, "p"), _required(pump, "disp"))
+    try:  # the fast path: every required key there (one lookup each, no call)
+        epoch, seq, t, q, u = wire["epoch"], wire["seq"], wire["t"], wire["q"], wire["u"]
+        status = wire["status"]
+    except KeyError:  # the first missing one, in this order, named as _required names it
+        epoch, seq, t, q, u, status = (_required(wire, key) for key in _STATE_REQUIRED)
     return StateMessage(
         v=version,
-        epoch=_required(wire, "epoch"),
-        seq=_required(wire, "seq"),
-        t=_required(wire, "t"),
-        q=_required(wire, "q"),
-        u=_required(wire, "u"),
-        status=_required(wire, "status"),
+        epoch=epoch,
+        seq=seq,
+        t=t,
+        q=q,
+        u=u,
+        status=status,
         p=_optional(wire, "p"),
         pump=pump,
     )
@@ -294,7 +303,8 @@ def _command_from_wire(wire: Mapping[str, Any], version: object) -> CommandMessa
 def _message_from_wire(wire: object) -> Message:
     if not isinstance(wire, dict):
         raise DecodeError(DecodeReason.NOT_A_MAP, type(wire).__name__)
-    if not all(isinstance(key, str) for key in wire):
+    # (the keys of a state without unknown keys pass at C speed; the rest key by key)
+    if not wire.keys() <= _STATE_KEYS and not all(isinstance(key, str) for key in wire):
         raise DecodeError(DecodeReason.WRONG_TYPE, "top-level keys must be str")
     try:
         # The version first: a future version may change everything else, so a v2 datagram
