@@ -89,6 +89,63 @@ class JointRevNM(nn.Module):
 TERMS = ("t1", "t2", "t3", "s")
 
 
+class Preconditioned(nn.Module):
+    """A JointRevNM seen through affine maps that condition its optimisation, for training
+    only: its MLPs read h standardised per column, ``(h - h_shift) / h_scale``, and T1, T2,
+    T3 are ``out_scale * MLP + out_shift`` (S untouched: its clamp acts on the MLP's
+    output). The min-max normalised data leave the columns off-centre and some narrow (std
+    0.05-0.24 around 0.5) and the terms' targets small (std ~0.05): plain Adam then moves
+    in badly scaled coordinates. :meth:`fold` writes the maps into the first and last layers
+    of a plain :class:`JointRevNM` that computes the same terms: the exported model, its
+    inputs and its format do not change.
+
+    ``h_shift``, ``h_scale``: (features,); ``out_shift``, ``out_scale``: (3,) for T1-T3.
+    """
+
+    def __init__(
+        self,
+        inner: JointRevNM,
+        h_shift: torch.Tensor,
+        h_scale: torch.Tensor,
+        out_shift: torch.Tensor,
+        out_scale: torch.Tensor,
+    ) -> None:
+        super().__init__()
+        if not (torch.all(h_scale > 0) and torch.all(out_scale > 0)):
+            raise ValueError("the scales must be > 0")
+        self.inner = inner
+        self.clamp = inner.clamp
+        self.register_buffer("h_shift", h_shift.float())
+        self.register_buffer("h_scale", h_scale.float())
+        self.register_buffer("out_shift", out_shift.float())
+        self.register_buffer("out_scale", out_scale.float())
+
+    def terms(
+        self, h: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(T1, T2, T3, S) of h in the data's units, as :meth:`JointRevNM.terms`."""
+        t1, t2, t3, s = self.inner.terms((h - self.h_shift) / self.h_scale)
+        a, b = self.out_scale, self.out_shift
+        return a[0] * t1 + b[0], a[1] * t2 + b[1], a[2] * t3 + b[2], s
+
+    @torch.no_grad()
+    def fold(self) -> JointRevNM:
+        """A plain :class:`JointRevNM` with the maps in its weights (the same terms up to
+        float32 rounding; columns a term does not read keep zero weights)."""
+        m = self.inner
+        out = JointRevNM(m.features, m.clamp, m.term_columns)
+        out.load_state_dict(m.state_dict())
+        for k, term in enumerate(TERMS):
+            first, last = getattr(out, term)[0], getattr(out, term)[-1]
+            w = first.weight / self.h_scale  # W (h - c) / s = (W / s) h - (W / s) c
+            first.bias.sub_(w @ self.h_shift)
+            first.weight.copy_(w)
+            if k < 3:
+                last.weight.mul_(self.out_scale[k])
+                last.bias.mul_(self.out_scale[k]).add_(self.out_shift[k])
+        return out.eval()
+
+
 def _restrict(model: JointRevNM, term_columns: dict[str, list[int]]) -> dict[str, list[int]]:
     """Let each term read only its columns of h: the first layer's weights of the others are
     zero and their gradients masked, so they stay exactly zero under Adam (no weight decay)
@@ -118,10 +175,15 @@ def bidirectional_losses(
     u: torch.Tensor,
     dx: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(LossY, LossX): the mean squared error of the forward prediction of dx and of the
-    inverse reconstruction of (x2, x3, u) (paper, "Training": both directions optimised)."""
-    predicted = torch.stack(model(h, x2, x3, u))
+    """(LossY, LossX): the mean squared error of the forward prediction of dx (eq 14) and of
+    the inverse reconstruction of (x2, x3, u) (eq 15) (paper, "Training": both directions
+    optimised). Both directions share one evaluation of the terms of h: the same values as
+    ``model(...)`` and ``model.inverse(...)``, at half the cost of a training step."""
+    t1, t2, t3, s = model.terms(h)
+    gain = torch.exp(s)
+    predicted = torch.stack((t1 + x2, t2 + x3, t3 + gain * u))  # eq 14
     loss_y = torch.mean((predicted - torch.stack(dx)) ** 2)
-    reconstructed = torch.stack(model.inverse(h, *dx))
+    # eq 15; exp(-S) (dx3 - T3) as in JointRevNM.inverse
+    reconstructed = torch.stack((dx[0] - t1, dx[1] - t2, torch.exp(-s) * (dx[2] - t3)))
     loss_x = torch.mean((reconstructed - torch.stack((x2, x3, u))) ** 2)
     return loss_y, loss_x

@@ -3,12 +3,20 @@
 One :class:`~revnm_tools.revnm_model.JointRevNM` per joint, trained on the normalised train
 split with Adam on LossY + LossX (:func:`~revnm_tools.revnm_model.bidirectional_losses`: the
 forward and the inverse direction from the same weights), mini-batches drawn by a seeded
-permutation each epoch, early stopping on the validation loss (LossY + LossX over the whole
-validation split after every epoch) with the best weights restored.
+permutation each epoch, the best weights on the validation split (LossY + LossX over the
+whole split after every epoch) restored. The loop, its learning-rate schedules and where the
+time goes: :mod:`revnm_tools.fitting`. The CLI's recipe: the model trained through the
+standardising maps of :class:`~revnm_tools.revnm_model.Preconditioned` (folded back into its
+weights: the exported model and its inputs are the same), a cosine schedule fitted to the
+time budget, batches of 2048 at lr 1e-2, the joints side by side in single-threaded worker
+processes (``--jobs``, one per core), the validation eta recorded per epoch (history
+``val_eta``). ``--no-precondition --schedule plateau --batch-size 512 --lr 1e-3 --jobs 1``
+is the earlier recipe (lr halved on a plateau, early stopping after ``--patience``).
 
-Deterministic from ``seed``: ``torch.manual_seed`` and a seeded generator for the batch order,
-a fixed number of CPU threads (``threads``, default 2); the same data, seed and settings give
-the same weights bit for bit on the same machine and torch build.
+Deterministic from ``seed`` without a time budget: ``torch.manual_seed`` and a seeded
+generator for the batch order per joint, a fixed number of CPU threads per worker
+(``threads``, default 1); the same data, seed and settings give the same weights bit for bit
+on the same machine and torch build, in worker processes or not.
 
 Checkpoints (:func:`save_checkpoint`, a ``.pt`` file loadable with ``weights_only=True``):
 the state dicts, the feature count and clamp per joint, the training set's meta, normaliser
@@ -75,6 +83,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -100,6 +109,15 @@ from revnm_tools.dataset import (
     build_training_set,
 )
 from revnm_tools.excitation import ExcitationRuns, generate
+from revnm_tools.fitting import (
+    ARRAYS,
+    HISTORY_KEYS,  # noqa: F401 (re-exported: the history keys)
+    SCHEDULES,
+    EtaReference,
+    FitSettings,
+    JointTask,
+    fit_joints,
+)
 from revnm_tools.forecast import forecast_changes, forecast_eta, plot_forecast
 from revnm_tools.metrics import (
     EtaResult,
@@ -108,7 +126,7 @@ from revnm_tools.metrics import (
     prediction_accuracy,
 )
 from revnm_tools.provenance import machine_record
-from revnm_tools.revnm_model import JointRevNM, bidirectional_losses
+from revnm_tools.revnm_model import JointRevNM
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -119,9 +137,18 @@ except ImportError:  # optional: a plain stderr line instead
     tqdm = None
 
 CHECKPOINT_VERSION = 1
-HISTORY_KEYS = ("train_loss_y", "train_loss_x", "val_loss_y", "val_loss_x")
 HORIZONS = (1, 2, 5, 10, 20)
 """Forecast horizons of the report's eta (periods of 50 ms: up to 1 s)."""
+DEFAULT_EPOCHS = 200
+"""Epochs per joint of the CLI without a time budget."""
+UNBOUNDED_EPOCHS = 1_000_000
+"""Epochs (and patience) that never end a run: the time budget or the schedule does."""
+DEFAULT_BATCH_SIZE = 2048
+DEFAULT_LR = 1e-2
+"""The CLI's recipe with the cosine schedule (:mod:`revnm_tools.fitting`): batches of 2048
+rows at lr 1e-2 reach a lower validation loss per CPU second than 512 at 1e-3 (measured on
+the excavator-22t telemetry, 60 epochs each: boom / arm 2.66 / 3.43 against 3.15 / 3.98
+at lr 1e-3, 1e-3 units)."""
 TELEMETRY_BLOCK_SECONDS = 60.0
 """s: telemetry segments are cut into blocks this long, split independently (long sessions
 would otherwise put all held-out data into one or two sessions)."""
@@ -129,16 +156,25 @@ would otherwise put all held-out data into one or two sessions)."""
 
 @dataclass(frozen=True)
 class TrainConfig:
+    """The training's settings (:func:`train`; the loop and the schedules:
+    :mod:`revnm_tools.fitting`)."""
+
     seed: int = 0
     epochs: int = 100
     batch_size: int = 512
     lr: float = 1e-3
     patience: int = 10
     clamp: float = 1.0
-    time_budget: float | None = None  #: s of training for all joints together (split evenly)
-    lr_plateau: int | None = 3  #: halve lr after this many epochs without improvement
-    threads: int = 2
+    time_budget: float | None = None  #: s of wall time for all joints together
+    lr_plateau: int | None = 3  #: "plateau": halve lr after this many epochs without a best
+    threads: int = 1  #: per worker
     device: str = "cpu"
+    schedule: str = "plateau"  #: "cosine" or "plateau" (checkpoints before it: "plateau")
+    warmup: float = 0.05  #: "cosine": fraction of the run
+    final_lr: float = 0.02  #: "cosine": the last lr over lr
+    jobs: int = 1  #: joints trained side by side in worker processes
+    select: str = "loss"  #: the epoch kept: best validation "loss" or "eta"
+    precondition: bool = False  #: trained through revnm_model.Preconditioned
 
 
 @dataclass
@@ -146,7 +182,7 @@ class TrainResult:
     """``models[joint]`` (best weights, eval mode); ``history[joint][key]`` per epoch for
     ``HISTORY_KEYS`` (mean over the epoch's batches for train, the whole split for val);
     ``best_epoch[joint]`` (0-based); ``stopped[joint]``: "epochs", "patience" or "time";
-    ``seconds[joint]``: wall time of training."""
+    ``seconds[joint]``: wall time of training; ``steps[joint]``: optimiser steps."""
 
     models: dict[str, JointRevNM]
     history: dict[str, dict[str, list[float]]]
@@ -159,6 +195,7 @@ class TrainResult:
     content_hash: str = ""
     machine: dict[str, str] | None = None  #: :func:`revnm_tools.provenance.machine_record`
     report: dict[str, Any] = field(default_factory=dict)  #: for the export (module docstring)
+    steps: dict[str, int] = field(default_factory=dict)
 
     def best_val_loss(self, joint: str) -> float:
         h, e = self.history[joint], self.best_epoch[joint]
@@ -168,11 +205,11 @@ class TrainResult:
 class _Progress:
     """tqdm when installed, else one self-overwriting stderr line."""
 
-    def __init__(self, total: int, desc: str, enabled: bool) -> None:
+    def __init__(self, total: int | None, desc: str, enabled: bool, position: int = 0) -> None:
         self.enabled, self.total, self.desc, self.n = enabled, total, desc, 0
         self.bar = None
         if enabled and tqdm is not None:
-            self.bar = tqdm(total=total, desc=desc, unit="epoch")
+            self.bar = tqdm(total=total, desc=desc, unit="epoch", position=position)
 
     def update(self, text: str) -> None:
         self.n += 1
@@ -182,7 +219,8 @@ class _Progress:
             self.bar.set_postfix_str(text)
             self.bar.update(1)
         else:
-            print(f"\r{self.desc}: epoch {self.n}/{self.total} {text}   ", end="", file=sys.stderr)
+            of = "" if self.total is None else f"/{self.total}"
+            print(f"\r{self.desc}: epoch {self.n}{of} {text}   ", end="", file=sys.stderr)
 
     def close(self) -> None:
         if self.bar is not None:
@@ -198,24 +236,24 @@ def _tensors(ts: TrainingSet, split: str, joint: str, device: str) -> dict[str, 
     }
 
 
-def _losses(model: JointRevNM, d: dict[str, torch.Tensor], idx=None):
-    h, u, x, dx = (d[n] if idx is None else d[n][idx] for n in ("h", "u", "x", "dx"))
-    return bidirectional_losses(model, h, x[:, 1], x[:, 2], u, (dx[:, 0], dx[:, 1], dx[:, 2]))
+def _eta_reference(ts: TrainingSet, joint: str, min_change: float) -> EtaReference:
+    """The validation split's dx1 for eta (as :func:`one_period_changes` judges the test
+    split: the continuous form's dx1 is a rate, so its threshold is per second)."""
+    lo, span = ts.normaliser.scale(f"{joint}.dx")
+    scale = ts.period if ts.meta["form"] == "continuous" else 1.0
+    dx1 = ts.data["validation"][joint]["dx"][:, 0].astype(np.float64)
+    return EtaReference(dx1, float(lo[0]), float(span[0]), min_change / scale)
 
 
-@torch.no_grad()
-def _evaluate(
-    model: JointRevNM, d: dict[str, torch.Tensor], chunk: int = 65536
-) -> tuple[float, float]:
-    n = len(d["u"])
-    ly = lx = 0.0
-    for i in range(0, n, chunk):
-        idx = slice(i, min(n, i + chunk))
-        y, x = _losses(model, d, idx)
-        w = (idx.stop - idx.start) / n
-        ly += float(y) * w
-        lx += float(x) * w
-    return ly, lx
+def default_jobs(joints: int) -> int:
+    """Worker processes for ``joints`` joints: one per joint up to the CPU cores this process
+    may use (:mod:`revnm_tools.fitting`: single-threaded workers side by side beat one
+    multi-threaded process on a shared computer)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(joints, cores))
 
 
 def train(
@@ -231,93 +269,83 @@ def train(
     progress: bool = True,
     time_budget: float | None = None,
     lr_plateau: int | None = 3,
-    threads: int = 2,
+    threads: int = 1,
+    schedule: str = "plateau",
+    warmup: float = 0.05,
+    final_lr: float = 0.02,
+    jobs: int | None = 1,
+    select: str = "loss",
+    precondition: bool = False,
+    eta_min_change: float | Mapping[str, float] | None = None,
 ) -> TrainResult:
-    """Train one JointRevNM per joint of ``training_set`` (module docstring).
+    """Train one JointRevNM per joint of ``training_set`` (module docstring; the loop and
+    its schedules: :mod:`revnm_tools.fitting`).
 
-    ``time_budget`` (s, optional) bounds the training wall time of all joints together; each
-    joint gets an even share and stops after the epoch that exceeds it. ``lr_plateau``: the
-    learning rate is halved after that many epochs without a new best validation loss
-    (``torch.optim.lr_scheduler.ReduceLROnPlateau``; None: constant ``lr``).
+    ``time_budget`` (s, optional) bounds the training wall time of all joints together:
+    ``jobs`` joints run side by side in worker processes (None: :func:`default_jobs`), each
+    round of them gets an even share of the budget, and no joint passes its end.
+    ``schedule``: "cosine" (warm-up, then decay to ``final_lr`` * ``lr`` over the run, the
+    run's length being ``epochs`` or the time share, whichever ends first) or "plateau"
+    (``lr`` halved after ``lr_plateau`` epochs without a new best validation loss; None or 0:
+    constant). ``threads``: torch threads per worker. ``device``: "cpu" only.
+    ``eta_min_change`` (rad per period, one for all joints or per joint): also judge the
+    validation split by eta after every epoch (history ``val_eta``), with that small-change
+    threshold; ``select``: keep the epoch of the best validation "loss" or "eta" (which
+    needs ``eta_min_change``): the model is judged by eta, the loss weighs large motions.
     """
+    if device != "cpu":
+        raise ValueError(f"device {device!r}: the trainer runs on the CPU only")
+    jobs = default_jobs(len(training_set.joints)) if jobs is None else max(1, jobs)
     config = TrainConfig(
-        seed, epochs, batch_size, lr, patience, clamp, time_budget, lr_plateau, threads, device
-    )
-    torch.set_num_threads(threads)
+        seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
+        clamp=clamp, time_budget=time_budget, lr_plateau=lr_plateau, threads=threads,
+        device=device, schedule=schedule, warmup=warmup, final_lr=final_lr, jobs=jobs,
+        select=select, precondition=precondition,
+    )  # fmt: skip
+    settings = FitSettings(
+        seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
+        clamp=clamp, schedule=schedule, warmup=warmup, final_lr=final_lr,
+        lr_plateau=lr_plateau, threads=threads, select=select, precondition=precondition,
+    )  # fmt: skip
     joints = training_set.joints
-    result = TrainResult(
-        {},
-        {},
-        {},
-        {},
-        {},
-        config,
-        dict(training_set.meta),
-        training_set.normaliser,
-        training_set.content_hash,
-    )
+    state_set = StateSet.from_dict(training_set.meta["state_set"])
+    rounds = math.ceil(len(joints) / min(jobs, len(joints)))
+    mc = None if eta_min_change is None else per_joint(eta_min_change, joints)
+    start = time.monotonic()
+    tasks = []
     for j, joint in enumerate(joints):
-        t0 = time.perf_counter()
-        torch.manual_seed(seed * 1000 + j)
-        gen = torch.Generator().manual_seed(seed * 1000 + j)
-        tr = _tensors(training_set, "train", joint, device)
-        va = _tensors(training_set, "validation", joint, device)
-        term_columns = StateSet.from_dict(training_set.meta["state_set"]).term_columns(
-            training_set.joints, j
-        )
-        model = JointRevNM(tr["h"].shape[1], clamp, term_columns).to(device)
-        opt = torch.optim.Adam(model.parameters(), lr=lr)
-        sched = (
-            None
-            if not lr_plateau
-            else torch.optim.lr_scheduler.ReduceLROnPlateau(
-                opt, factor=0.5, patience=lr_plateau, threshold=0.0
-            )
-        )
-        hist: dict[str, list[float]] = {k: [] for k in HISTORY_KEYS}
-        best, best_epoch, best_state, stopped = math.inf, 0, None, "epochs"
-        n = len(tr["u"])
-        budget = None if time_budget is None else time_budget / len(joints)
-        bar = _Progress(epochs, f"train {joint}", progress)
-        for epoch in range(epochs):
-            model.train()
-            order = torch.randperm(n, generator=gen).to(device)
-            sy = sx = 0.0
-            batches = 0
-            for i in range(0, n, batch_size):
-                idx = order[i : i + batch_size]
-                loss_y, loss_x = _losses(model, tr, idx)
-                opt.zero_grad(set_to_none=True)
-                (loss_y + loss_x).backward()
-                opt.step()
-                sy += float(loss_y.detach())
-                sx += float(loss_x.detach())
-                batches += 1
-            model.eval()
-            vy, vx = _evaluate(model, va)
-            for k, v in zip(HISTORY_KEYS, (sy / batches, sx / batches, vy, vx), strict=True):
-                hist[k].append(v)
-            if sched is not None:
-                sched.step(vy + vx)
-            if vy + vx < best:
-                best, best_epoch = vy + vx, epoch
-                best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            bar.update(f"val {vy + vx:.3e} best {best:.3e}@{best_epoch + 1}")
-            if epoch - best_epoch >= patience:
-                stopped = "patience"
-                break
-            if budget is not None and time.perf_counter() - t0 > budget:
-                stopped = "time"
-                break
+        tr, va = (training_set.normalised(s, joint) for s in ("train", "validation"))
+        arrays = [{k: np.asarray(d[k], dtype=np.float32) for k in ARRAYS} for d in (tr, va)]
+        task = JointTask(
+            joint, j, arrays[0], arrays[1], arrays[0]["h"].shape[1],
+            state_set.term_columns(joints, j), settings,
+            budget=None if time_budget is None else time_budget / rounds,
+            deadline=None if time_budget is None else start + time_budget,
+            eta=None if mc is None else _eta_reference(training_set, joint, mc[joint]),
+        )  # fmt: skip
+        tasks.append(task)
+    total = None if epochs >= UNBOUNDED_EPOCHS else epochs
+    bars = {  # one line per joint: they may run side by side
+        joint: _Progress(total, f"train {joint}", progress, j if jobs > 1 else 0)
+        for j, joint in enumerate(joints)
+    }
+    fits = fit_joints(tasks, jobs, lambda joint, _, text: bars[joint].update(text))
+    for bar in bars.values():
         bar.close()
-        assert best_state is not None
-        model.load_state_dict(best_state)
+    result = TrainResult(
+        {}, {}, {}, {}, {}, config, dict(training_set.meta), training_set.normaliser,
+        training_set.content_hash,
+    )  # fmt: skip
+    for task, fit in zip(tasks, fits, strict=True):
+        model = JointRevNM(task.features, clamp, task.term_columns)
+        model.load_state_dict(fit.state_dict)
         model.eval()
-        result.models[joint] = model
-        result.history[joint] = hist
-        result.best_epoch[joint] = best_epoch
-        result.stopped[joint] = stopped
-        result.seconds[joint] = time.perf_counter() - t0
+        result.models[fit.joint] = model
+        result.history[fit.joint] = fit.history
+        result.best_epoch[fit.joint] = fit.best_epoch
+        result.stopped[fit.joint] = fit.stopped
+        result.seconds[fit.joint] = fit.seconds
+        result.steps[fit.joint] = fit.steps
     return result
 
 
@@ -779,12 +807,52 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--cutoff", type=float, default=Preprocessing().cutoff_hz, help="target low-pass, Hz"
     )
-    ap.add_argument("--epochs", type=int, default=200)
-    ap.add_argument("--batch-size", type=int, default=512)
-    ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--patience", type=int, default=10)
+    ap.add_argument(
+        "--epochs",
+        type=int,
+        default=None,
+        help=f"epochs per joint (default: {DEFAULT_EPOCHS}; with --time-budget, the budget alone)",
+    )
+    ap.add_argument("--batch-size", type=int, default=DEFAULT_BATCH_SIZE)
+    ap.add_argument("--lr", type=float, default=DEFAULT_LR)
+    ap.add_argument(
+        "--patience",
+        type=int,
+        default=None,
+        help="stop after this many epochs without a new best validation loss (0: never; "
+        "default: 10 with --schedule plateau, never with cosine, whose decay ends the run)",
+    )
     ap.add_argument("--clamp", type=float, default=1.0)
     ap.add_argument("--lr-plateau", type=int, default=3, help="0: constant learning rate")
+    ap.add_argument(
+        "--schedule",
+        choices=SCHEDULES,
+        default="cosine",
+        help="cosine: warm-up and decay over the run (its length: --epochs or the time "
+        "budget); plateau: lr halved after --lr-plateau epochs without a new best",
+    )
+    ap.add_argument("--warmup", type=float, default=0.05, help="cosine: fraction of the run")
+    ap.add_argument("--final-lr", type=float, default=0.02, help="cosine: last lr / --lr")
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="joints trained side by side in worker processes (default: one per joint up "
+        "to the CPU cores)",
+    )
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per worker")
+    ap.add_argument(
+        "--no-precondition",
+        dest="precondition",
+        action="store_false",
+        help="train the plain model, without the standardising maps (revnm_model.Preconditioned)",
+    )
+    ap.add_argument(
+        "--select",
+        choices=("loss", "eta"),
+        default="loss",
+        help="the epoch kept: best validation loss or best validation eta",
+    )
     ap.add_argument("--time-budget", type=float, default=None, help="s of training, all joints")
     ap.add_argument(
         "--ceiling",
@@ -824,23 +892,35 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
 
     t0 = time.perf_counter()
+    if a.epochs is None:
+        a.epochs = DEFAULT_EPOCHS if a.time_budget is None else UNBOUNDED_EPOCHS
+    res = data.resolution
+    min_change = {j: default_min_change(res[j], a.quanta) for j in ts.joints}
+    if a.patience is None:
+        a.patience = 10 if a.schedule == "plateau" else 0
     result = train(
         ts,
         seed=a.seed,
         epochs=a.epochs,
         batch_size=a.batch_size,
         lr=a.lr,
-        patience=a.patience,
+        patience=a.patience or UNBOUNDED_EPOCHS,
         clamp=a.clamp,
         progress=not a.quiet,
         time_budget=a.time_budget,
         lr_plateau=a.lr_plateau or None,
+        schedule=a.schedule,
+        warmup=a.warmup,
+        final_lr=a.final_lr,
+        jobs=a.jobs,
+        threads=a.threads,
+        precondition=a.precondition,
+        select=a.select,
+        eta_min_change=min_change,
     )
     walls["train"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    res = data.resolution
-    min_change = {j: default_min_change(res[j], a.quanta) for j in ts.joints}
     etas = evaluate_eta(result.models, ts, "test", min_change)
     etas_clean = None
     if data.runs is not None:
@@ -920,7 +1000,9 @@ def main(argv: list[str] | None = None) -> int:
         },
         "wall_seconds": walls,
         "train_seconds_per_joint": result.seconds,
-        "threads": torch.get_num_threads(),
+        "train_steps": result.steps,
+        "threads": result.config.threads,  # per worker
+        "jobs": result.config.jobs,
     }
     if data.runs is not None:  # the emulator's noise-free angle exists only on the bench
         rep["runs"], rep["duration"] = a.runs, a.duration
