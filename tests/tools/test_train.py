@@ -22,6 +22,7 @@ from revnm_tools.excitation import generate
 from revnm_tools.revnm_model import JointRevNM, bidirectional_losses
 from revnm_tools.train import (
     HISTORY_KEYS,
+    default_jobs,
     evaluate_eta,
     load_checkpoint,
     main,
@@ -154,6 +155,12 @@ def test_cli_writes_checkpoint_report_and_pngs(tmp_path) -> None:
     assert set(rep["eta_test"]) == {"boom", "arm"}
     assert rep["form"] == "discrete" and rep["wall_seconds"]["train"] > 0
     assert rep["state_set"] == asdict(DEFAULT_STATE_SET)  # the CLI's default is the shipped set
+    # the CLI's recipe (revnm_tools.fitting): preconditioned, cosine, joints side by side
+    config = rep["config"]
+    assert config["schedule"] == "cosine" and config["precondition"]
+    assert config["jobs"] == default_jobs(2)
+    assert config["batch_size"] == 2048 and rep["train_steps"]["boom"] > 0
+    assert all(0.0 <= rep["val_eta_at_best"][j] <= 1.0 for j in ("boom", "arm"))
     ckpt = load_checkpoint(out.with_suffix(".pt"))
     assert ckpt.content_hash == rep["content_hash"]
     # emulated data: eta's threshold from the emulator's own angle sensors (the bench

@@ -51,7 +51,7 @@ class Budgets:
 
     collect_hours: float = 1.9  #: h of spline task time (approach and arming add ~4 %)
     session_minutes: float = 10.0  #: min per collection session
-    train_seconds: float = 480.0  #: s of training (wall clock, this computer)
+    train_seconds: float = 540.0  #: s of training (wall clock, this computer)
     tune_minutes: float = 30.0  #: machine min per controller
     sampler: str = "sobol"  #: tools/tune_gains.py --sampler (the default: see revnm_tools.tuning)
     tune_evaluations: int = 100_000  #: at most this many closed-loop evaluations, too

@@ -146,9 +146,14 @@ UNBOUNDED_EPOCHS = 1_000_000
 DEFAULT_BATCH_SIZE = 2048
 DEFAULT_LR = 1e-2
 """The CLI's recipe with the cosine schedule (:mod:`revnm_tools.fitting`): batches of 2048
-rows at lr 1e-2 reach a lower validation loss per CPU second than 512 at 1e-3 (measured on
-the excavator-22t telemetry, 60 epochs each: boom / arm 2.66 / 3.43 against 3.15 / 3.98
-at lr 1e-3, 1e-3 units)."""
+rows (a step of 512 costs 10 ms of one core, of 2048 16 ms: 2.5 times the rows per second)
+at lr 1e-2 reach a lower validation loss than at 1e-3 or 3e-3 (excavator-22t telemetry,
+60 epochs of the plain model, boom / arm: 2.66 / 3.43e-3 against 3.15 / 3.98e-3 at 1e-3;
+40 epochs preconditioned: 2.00 / 2.57e-3 against 2.17 / 2.80e-3 at 3e-3)."""
+END_RESERVE = 10.0
+"""s of a time budget (at most 2 % of it) left for the end: the last validation, the
+models handed back by the worker processes and their exit (9.6 s on the 2-core computer at a
+load of 10, 2026-12-17), so that the training's wall time stays within the budget."""
 TELEMETRY_BLOCK_SECONDS = 60.0
 """s: telemetry segments are cut into blocks this long, split independently (long sessions
 would otherwise put all held-out data into one or two sessions)."""
@@ -311,6 +316,7 @@ def train(
     state_set = StateSet.from_dict(training_set.meta["state_set"])
     rounds = math.ceil(len(joints) / min(jobs, len(joints)))
     mc = None if eta_min_change is None else per_joint(eta_min_change, joints)
+    end_reserve = 0.0 if time_budget is None else min(END_RESERVE, 0.02 * time_budget)
     start = time.monotonic()
     tasks = []
     for j, joint in enumerate(joints):
@@ -320,7 +326,7 @@ def train(
             joint, j, arrays[0], arrays[1], arrays[0]["h"].shape[1],
             state_set.term_columns(joints, j), settings,
             budget=None if time_budget is None else time_budget / rounds,
-            deadline=None if time_budget is None else start + time_budget,
+            deadline=None if time_budget is None else start + time_budget - end_reserve,
             eta=None if mc is None else _eta_reference(training_set, joint, mc[joint]),
         )  # fmt: skip
         tasks.append(task)
@@ -979,6 +985,10 @@ def main(argv: list[str] | None = None) -> int:
         "epochs_run": {j: len(h["train_loss_y"]) for j, h in result.history.items()},
         "stopped": result.stopped,
         "best_val_loss": {j: result.best_val_loss(j) for j in ts.joints},
+        "val_eta_at_best": {  # the validation split's eta of the kept epoch
+            j: h["val_eta"][result.best_epoch[j]] if h.get("val_eta") else None
+            for j, h in result.history.items()
+        },
         "angle_resolution": res,
         "angle_resolution_source": data.resolution_source,
         "eta_test": {j: r.to_dict() for j, r in etas.items()},
