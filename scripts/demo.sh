@@ -1,13 +1,19 @@
 #!/usr/bin/env bash
-# Set up the environment and run the main job: the paper's Table 2 on the bench rig with the
-# shipped model. revnm-hil (the emulated cab computer and excavator) and revnm-daemon (the
-# controller) run as real processes over loopback UDP, in lockstep; every controller (the
-# manufacturer's PD, PD with dead-zone compensation, the hybrid RevNM controller, each with
-# its tuned gains) runs on every path (both circles of the paper, a line, a digging pass), on a
-# clean network and with 5 % loss and 10 +- 5 ms jitter. The table is printed; report.json,
-# table.md, figures and the runs' telemetry go to out/evaluation/.
+# Set up the environment and run the main job: Table 2 on the bench rig with the shipped model.
+# revnm-hil (the emulated cab computer and excavator) and revnm-daemon (the controller) run as
+# real processes over loopback UDP, in lockstep; every controller (the manufacturer's PD, PD
+# with dead-zone compensation, the hybrid RevNM controller, and PD-comp and the hybrid with the
+# damping option, each with its tuned gains) runs on every path: the tuning set (both circles
+# of the paper: the only paths the gain search saw), the held-out set (eight paths of other
+# kinds: grading, wall, circles large and small, figure eight, fast and short strokes, a
+# second digging pass) and the shipped line and digging pass; three HIL seeds on a clean
+# network, then one with 5 % loss and 10 +- 5 ms jitter. The tables are printed; report.json,
+# table.md, figures and the runs' telemetry go to out/evaluation/ and out/evaluation-net5/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/revnm-evaluate --controllers pd pd_compensated hybrid --faults none net5 \
-  --out out/evaluation
+controllers=(pd pd_compensated hybrid pd_compensated_damped hybrid_damped)
+.venv/bin/revnm-evaluate --controllers "${controllers[@]}" --path-set all --seeds 0 1 2 \
+  --faults none --jobs 2 --out out/evaluation
+.venv/bin/revnm-evaluate --controllers "${controllers[@]}" --path-set all --seeds 0 \
+  --faults net5 --jobs 2 --out out/evaluation-net5
