@@ -42,7 +42,9 @@ A generic 3 x 256 MLP on the same 38 inputs reached 0.879 / 0.869 in 2 minutes, 
 information was there. Training through :class:`~revnm_tools.revnm_model.Preconditioned`
 (``precondition``: inputs standardised, the terms scaled to their targets, folded back into
 the weights afterwards) gave 0.864 / 0.870 after 40 epochs (lr 1e-2; 0.851 / 0.863 at
-3e-3), against the ceiling's 0.903 / 0.893.
+3e-3), against the ceiling's 0.903 / 0.893. The flow's training step at 540 s
+(``tools/train.py --telemetry ... --time-budget 540 --seed 0``, defaults otherwise):
+0.877 / 0.880 in 533 s of wall time (274 / 283 epochs, 2026-12-17).
 
 Deterministic without a time budget: the same data, seed and settings give the same weights
 bit for bit on the same machine and torch build, whether the joints run in worker processes
