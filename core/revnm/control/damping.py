@@ -99,6 +99,22 @@ DAMPING_KEYS = {
 """The controller section's damping keys (module docstring)."""
 
 
+def _checked(name: str, value: FloatArray, *, positive: bool = False) -> FloatArray:
+    """``value`` as a float array, finite and >= 0 (``positive``: > 0), else ValueError naming
+    the key."""
+    out = np.asarray(value, dtype=float)
+    bad = ~np.isfinite(out) | ((out <= 0.0) if positive else (out < 0.0))
+    if np.any(bad):
+        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {out}")
+    return out
+
+
+def _period(period: float) -> float:
+    if not period > 0.0:
+        raise ValueError(f"period must be > 0 s, got {period}")
+    return period
+
+
 def high_pass_coefficient(dt: float, cutoff: FloatArray) -> FloatArray:
     """a of the discrete first-order high pass y[k] = a (y[k-1] + x[k] - x[k-1]) of
     tau s / (tau s + 1): a = exp(-dt / tau), tau = 1 / (2 pi cutoff), exact for an input that
@@ -118,16 +134,10 @@ class PressureFeedback:
     def __init__(
         self, gain: FloatArray, cutoff: FloatArray, area_ratio: FloatArray, *, period: float
     ) -> None:
-        self.gain = np.asarray(gain, dtype=float)
-        self.cutoff = np.asarray(cutoff, dtype=float)
-        self.area_ratio = np.asarray(area_ratio, dtype=float)
-        if np.any(~np.isfinite(self.gain)) or np.any(self.gain < 0.0):
-            raise ValueError(f"pressure_gain must be finite and >= 0, got {self.gain}")
-        if np.any(~np.isfinite(self.cutoff)) or np.any(self.cutoff < 0.0):
-            raise ValueError(f"pressure_cutoff must be finite and >= 0 Hz, got {self.cutoff}")
-        if not period > 0.0:
-            raise ValueError(f"period must be > 0 s, got {period}")
-        self.period = period
+        self.gain = _checked("pressure_gain", gain)
+        self.cutoff = _checked("pressure_cutoff", cutoff)
+        self.area_ratio = _checked("area_ratio", area_ratio, positive=True)
+        self.period = _period(period)
         self._plain = self.cutoff <= 0.0
         self.reset()
 
@@ -173,15 +183,9 @@ class ResidualObserver:
     over it is a rate)."""
 
     def __init__(self, gain: FloatArray, cutoff: FloatArray, *, period: float) -> None:
-        self.gain = np.asarray(gain, dtype=float)
-        self.cutoff = np.asarray(cutoff, dtype=float)
-        if np.any(~np.isfinite(self.gain)) or np.any(self.gain < 0.0):
-            raise ValueError(f"disturbance_gain must be finite and >= 0, got {self.gain}")
-        if np.any(~(self.cutoff > 0.0)) or np.any(~np.isfinite(self.cutoff)):
-            raise ValueError(f"disturbance_cutoff must be finite and > 0 Hz, got {self.cutoff}")
-        if not period > 0.0:
-            raise ValueError(f"period must be > 0 s, got {period}")
-        self.period = period
+        self.gain = _checked("disturbance_gain", gain)
+        self.cutoff = _checked("disturbance_cutoff", cutoff, positive=True)
+        self.period = _period(period)
         self._tau = 1.0 / (2.0 * math.pi * self.cutoff)
         self.reset()
 
@@ -210,15 +214,9 @@ class ErrorIntegrator:
     (a longer gap than :data:`MAX_GAP_PERIODS` periods is not integrated)."""
 
     def __init__(self, ki: FloatArray, limit: FloatArray, *, period: float) -> None:
-        self.ki = np.asarray(ki, dtype=float)
-        self.limit = np.asarray(limit, dtype=float)
-        if np.any(~np.isfinite(self.ki)) or np.any(self.ki < 0.0):
-            raise ValueError(f"ki must be finite and >= 0, got {self.ki}")
-        if np.any(~(self.limit > 0.0)) or np.any(~np.isfinite(self.limit)):
-            raise ValueError(f"integral_limit must be finite and > 0, got {self.limit}")
-        if not period > 0.0:
-            raise ValueError(f"period must be > 0 s, got {period}")
-        self.period = period
+        self.ki = _checked("ki", ki)
+        self.limit = _checked("integral_limit", limit, positive=True)
+        self.period = _period(period)
         self.reset()
 
     @property
