@@ -136,7 +136,7 @@ class PressureFeedback:
     ) -> None:
         self.gain = _checked("pressure_gain", gain)
         self.cutoff = _checked("pressure_cutoff", cutoff)
-        self.area_ratio = _checked("area_ratio", area_ratio, positive=True)
+        self.area_ratio = _checked("area_ratio", area_ratio)
         self.period = _period(period)
         self._plain = self.cutoff <= 0.0
         self.reset()
