@@ -311,3 +311,11 @@ def test_checkpoint_in_the_trainers_format_is_read(tmp_path: Path, source: ex.Ex
     for j in source.joints:
         for k, v in source.models[j].state_dict().items():
             assert torch.equal(loaded.models[j].state_dict()[k], v)
+
+
+def test_parity_is_absolute_in_the_normalised_range_and_relative_beyond_it() -> None:
+    want = np.array([0.5, 16.0], dtype=np.float32)
+    # float32 rounding of an output of 16 (five ulps are 9.5e-6): within the tolerance
+    assert ex._scaled_error(np.array([0.5, 16.0 + 1.4e-5]), want) < ex.PARITY_TOLERANCE
+    # the same absolute error on an output inside the normalised range: beyond it
+    assert ex._scaled_error(np.array([0.5 + 1.4e-5, 16.0]), want) > ex.PARITY_TOLERANCE

@@ -48,8 +48,9 @@ Metadata (``metadata_props``, every value JSON)
 ({"<joint>.<h|u|x|dx>": {min, max}}, :meth:`Normaliser.to_dict`), ``revnm.clamp``
 ({joint: clamp}), ``revnm.training_hash`` (:attr:`TrainingSet.content_hash`),
 ``revnm.training`` ({form, period, state_set, preprocessing}), ``revnm.created`` (UTC ISO 8601),
-``revnm.versions`` ({torch, onnx, revnm}), ``revnm.parity`` ({joint: max abs error vs torch
-in normalised units}, present when the export checked parity).
+``revnm.versions`` ({torch, onnx, revnm}), ``revnm.parity`` ({joint: max error vs torch in
+normalised units, relative beyond 1: :data:`PARITY_TOLERANCE`}, present when the export
+checked parity).
 
 The model's own report (issue 12), from the checkpoint's ``report`` (:mod:`revnm_tools.train`)
 and the training set: ``revnm.training_set_hash`` (the training set's content hash, the same
@@ -104,7 +105,11 @@ from revnm_tools.revnm_model import HIDDEN, JointRevNM
 OPSET = 17
 IR_VERSION = 8
 PARITY_TOLERANCE = 1e-5
-"""Max abs error torch vs onnxruntime, normalised units (issue 5)."""
+"""Max error torch vs onnxruntime, normalised units, relative to max(1, |value|) (issue 5):
+absolute for the outputs of the normalised range, relative beyond it. Both sides compute in
+float32, whose rounding grows with the value: the inverse's outputs on the parity's random
+inputs reach about 16 (a preconditioned 22 t model: 1.4e-5 absolute there, 2.7e-6 relative),
+where an absolute 1e-5 is five float32 ulps."""
 
 
 @dataclass(frozen=True)
@@ -428,9 +433,10 @@ def set_metadata(proto: onnx.ModelProto, values: Mapping[str, Any]) -> None:
 def parity(
     proto: onnx.ModelProto, source: ExportSource, samples: int = 10_000, seed: int = 0
 ) -> dict[str, float]:
-    """Max abs error onnxruntime vs torch per joint, in normalised units, over ``samples``
-    random inputs (normalised h, dx, x2, x3, u uniform in [-0.1, 1.1], mapped to physical
-    units for the graph), across the outputs T, S, inverse (x2, x3, u) and forward dx."""
+    """Max error onnxruntime vs torch per joint, in normalised units and relative to
+    max(1, |torch's value|) (:data:`PARITY_TOLERANCE`), over ``samples`` random inputs
+    (normalised h, dx, x2, x3, u uniform in [-0.1, 1.1], mapped to physical units for the
+    graph), across the outputs T, S, inverse (x2, x3, u) and forward dx."""
     sess = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(seed)
     norm = source.normaliser
@@ -473,10 +479,14 @@ def parity(
             "inverse": (got[f"{joint}.inverse"] - in_lo) / in_span,
             "forward": (got[f"{joint}.forward"] - dx_lo) / dx_span,
         }
-        errors[joint] = max(
-            float(np.max(np.abs(back[k] - wanted[joint][k].astype(np.float64)))) for k in back
-        )
+        errors[joint] = max(_scaled_error(back[k], wanted[joint][k]) for k in back)
     return errors
+
+
+def _scaled_error(got: np.ndarray, want: np.ndarray) -> float:
+    """max |got - want| / max(1, |want|) (see :data:`PARITY_TOLERANCE`)."""
+    want = want.astype(np.float64)
+    return float(np.max(np.abs(got - want) / np.maximum(1.0, np.abs(want))))
 
 
 # --------------------------------------------------------------------------- deploy
