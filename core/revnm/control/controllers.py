@@ -212,16 +212,14 @@ class PDController:
         self.gains = gains
         self.direction = np.asarray(direction, dtype=float)
         self.integrator = integrator if integrator is not None and integrator.active else None
-        self.set_damping(damping)
-
-    def set_damping(self, damping: PressureFeedback | None) -> None:
-        """Add (or, with None, remove) the dynamic pressure feedback of
-        :mod:`revnm.control.damping` on the valve side: component ``damping`` (and, with an
-        integrator, component ``integral``). Not real-time."""
         self.damping = damping if damping is not None and damping.active else None
-        names = type(self).component_names
+        self.component_names = self._option_names(type(self).component_names)
+
+    def _option_names(self, names: tuple[str, ...]) -> tuple[str, ...]:
+        """``names`` plus the components of the options in use (:mod:`revnm.control.damping`):
+        ``integral`` with the integrator, ``damping`` with the pressure feedback."""
         names = (*names, "integral") if self.integrator is not None else names
-        self.component_names = (*names, "damping") if self.damping is not None else names
+        return (*names, "damping") if self.damping is not None else names
 
     @classmethod
     def from_machine(cls, machine: MachineDescription, gains: PDGains) -> PDController:

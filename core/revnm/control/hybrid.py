@@ -335,13 +335,13 @@ class HybridController(DeadZoneCompensatedPD):
 
     # --- control ---------------------------------------------------------------------------
 
-    def set_damping(self, damping: PressureFeedback | None) -> None:
-        """The pressure feedback (:meth:`PDController.set_damping`); with the disturbance
-        observer its component ``disturbance`` comes first. Not real-time."""
-        super().set_damping(damping)
+    def _option_names(self, names: tuple[str, ...]) -> tuple[str, ...]:
+        """:meth:`PDController._option_names`, with the disturbance observer's component
+        ``disturbance`` after ``inversion``."""
         if self.observer is not None:
-            names = self.component_names
-            self.component_names = (*names[:4], "disturbance", *names[4:])
+            at = names.index("inversion") + 1
+            names = (*names[:at], "disturbance", *names[at:])
+        return super()._option_names(names)
 
     def reset(self) -> None:
         super().reset()
