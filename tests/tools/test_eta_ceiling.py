@@ -36,9 +36,12 @@ def test_ceiling_learns_the_angle_change() -> None:
         state_set=ceiling_state_set(4),
     )
     # a fixed number of epochs, not a time budget: the same result on a busy computer
-    out = predictability_ceiling(
-        ts, min_change=7e-4, width=64, time_budget=None, epochs=30, threads=1
+    out = predictability_ceiling(ts, min_change=7e-4, width=64, time_budget=None, epochs=30, jobs=2)
+    # the joints' worker processes are single-threaded and seeded: the same fit in-process
+    alone = predictability_ceiling(
+        ts, min_change=7e-4, width=64, time_budget=None, epochs=30, jobs=1
     )
+    assert {j: r["eta"] for j, r in out.items()} == {j: r["eta"] for j, r in alone.items()}
     for joint, r in out.items():
         assert r["epochs"] == 30 and r["best_val_mse"] > 0
         # better than the naive forecast "the next change is the last one"

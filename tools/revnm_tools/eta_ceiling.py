@@ -11,7 +11,7 @@ Inputs per joint (a :class:`~revnm_tools.dataset.StateSet` built by the same pip
 joints' x1, x2, x3 at k .. k-``lags``, every chamber pressure, the supply pressure and pump
 displacement at k, both joints' commands at k-1 .. k-``lags``, and the command u[k].
 Network: ``width`` x 3 hidden layers, ReLU; Adam, learning rate halved on a validation
-plateau, the best validation epoch kept, the time budget split between the joints.
+plateau, the best validation epoch kept; each joint in its own single-threaded process.
 
 With recorded telemetry, the channels the recordings lack (no pump on the wire, say) are left
 out; :func:`ceiling_like` builds the set with the split of the model's training set (the same
@@ -29,10 +29,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing as mp
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +75,67 @@ def _xy(ts: TrainingSet, split: str, joint: str) -> tuple[np.ndarray, np.ndarray
     return x, d["dx"][:, :1].astype(np.float64)
 
 
+@dataclass(frozen=True)
+class _CeilingTask:
+    """One joint's fit: physical-unit (x, y) per split, the network and its budget (s)."""
+
+    joint: str
+    raw: dict[str, tuple[np.ndarray, np.ndarray]]
+    seed: int
+    width: int
+    batch_size: int
+    lr: float
+    budget: float | None
+    epochs: int | None
+    threads: int
+
+
+def _fit_ceiling_joint(task: _CeilingTask) -> tuple[np.ndarray, dict]:
+    """(dx1 predicted on the test split in physical units, training record)."""
+    torch.set_num_threads(task.threads)
+    torch.manual_seed(task.seed)
+    gen = torch.Generator().manual_seed(task.seed)
+    raw = task.raw
+    # standardised on the train split (zero mean, unit variance: a min-max range set by
+    # rare extremes squeezes the bulk of dx1 into a sliver and slows learning)
+    x_mu, x_sd = raw["train"][0].mean(0), raw["train"][0].std(0) + 1e-12
+    y_mu, y_sd = raw["train"][1].mean(0), raw["train"][1].std(0) + 1e-12
+    (xtr, ytr), (xva, yva), (xte, _) = (
+        (
+            torch.as_tensor((x - x_mu) / x_sd, dtype=torch.float32),
+            torch.as_tensor((y - y_mu) / y_sd, dtype=torch.float32),
+        )
+        for x, y in (raw[s] for s in ("train", "validation", "test"))
+    )
+    net = _mlp(xtr.shape[1], task.width)
+    opt = torch.optim.Adam(net.parameters(), task.lr)
+    plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
+    best, best_state, done = float("inf"), None, 0
+    t0 = time.perf_counter()
+    while (task.epochs is None or done < task.epochs) and (
+        task.budget is None or time.perf_counter() - t0 < task.budget
+    ):
+        net.train()
+        for idx in torch.randperm(len(xtr), generator=gen).split(task.batch_size):
+            loss = torch.mean((net(xtr[idx]) - ytr[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        net.eval()
+        with torch.no_grad():
+            val = float(torch.mean((net(xva) - yva) ** 2))
+        plateau.step(val)
+        done += 1
+        if val < best:
+            best, best_state = val, {k: v.clone() for k, v in net.state_dict().items()}
+    assert best_state is not None
+    net.load_state_dict(best_state)
+    with torch.no_grad():
+        dx_hat = net(xte).double().numpy()[:, 0] * y_sd[0] + y_mu[0]
+    record = {"epochs": done, "best_val_mse": best, "seconds": time.perf_counter() - t0}
+    return dx_hat, record
+
+
 def predictability_ceiling(
     ts: TrainingSet,
     *,
@@ -82,70 +145,49 @@ def predictability_ceiling(
     batch_size: int = 1024,
     lr: float = 1e-3,
     time_budget: float | None = 420.0,
-    threads: int = 2,
+    jobs: int = 2,
     epochs: int | None = None,
 ) -> dict[str, dict]:
     """Per joint: the generic MLP's test eta (:class:`EtaResult` as a dict) and its training
     record (epochs, best validation MSE in standardised units, seconds). ``min_change``: rad
-    per period, one for all joints or per joint. Training stops after ``time_budget`` s (all
-    joints together) or ``epochs`` epochs per joint, whichever comes first (None: no such
-    bound; one of them is required: a fixed count is reproducible on a busy computer)."""
+    per period, one for all joints or per joint. Training stops after ``time_budget`` s of
+    wall time (all joints together) or ``epochs`` epochs per joint, whichever comes first
+    (None: no such bound; one of them is required: a fixed count is reproducible on a busy
+    computer). ``jobs`` > 1 fits the joints in that many spawned single-threaded processes,
+    as the RevNM trainer does (:func:`revnm_tools.fitting.fit_joints`), each with its share
+    of the wall budget: on a shared 2-core machine two OpenMP threads in one process are
+    several times slower per step, and a ceiling starved of epochs would flatter the model's
+    gap to it."""
     if time_budget is None and epochs is None:
         raise ValueError("predictability_ceiling needs a time budget or an epoch count")
     min_change = per_joint(min_change, ts.joints)
-    torch.set_num_threads(threads)
-    out: dict[str, dict] = {}
-    for j, joint in enumerate(ts.joints):
-        torch.manual_seed(seed * 1000 + j)
-        gen = torch.Generator().manual_seed(seed * 1000 + j)
-        raw = {s: _xy(ts, s, joint) for s in ("train", "validation", "test")}
-        # standardised on the train split (zero mean, unit variance: a min-max range set by
-        # rare extremes squeezes the bulk of dx1 into a sliver and slows learning)
-        x_mu, x_sd = raw["train"][0].mean(0), raw["train"][0].std(0) + 1e-12
-        y_mu, y_sd = raw["train"][1].mean(0), raw["train"][1].std(0) + 1e-12
-        (xtr, ytr), (xva, yva), (xte, _) = (
-            (
-                torch.as_tensor((x - x_mu) / x_sd, dtype=torch.float32),
-                torch.as_tensor((y - y_mu) / y_sd, dtype=torch.float32),
-            )
-            for x, y in raw.values()
+    jobs = max(1, min(jobs, len(ts.joints)))
+    budget = None if time_budget is None else time_budget * jobs / len(ts.joints)
+    tasks = [
+        _CeilingTask(
+            joint=joint,
+            raw={s: _xy(ts, s, joint) for s in ("train", "validation", "test")},
+            seed=seed * 1000 + j,
+            width=width,
+            batch_size=batch_size,
+            lr=lr,
+            budget=budget,
+            epochs=epochs,
+            threads=1,
         )
-        net = _mlp(xtr.shape[1], width)
-        opt = torch.optim.Adam(net.parameters(), lr)
-        plateau = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=2)
-        best, best_state, done = float("inf"), None, 0
-        t0 = time.perf_counter()
-        budget = None if time_budget is None else time_budget / len(ts.joints)
-        while (epochs is None or done < epochs) and (
-            budget is None or time.perf_counter() - t0 < budget
-        ):
-            net.train()
-            for idx in torch.randperm(len(xtr), generator=gen).split(batch_size):
-                loss = torch.mean((net(xtr[idx]) - ytr[idx]) ** 2)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-            net.eval()
-            with torch.no_grad():
-                val = float(torch.mean((net(xva) - yva) ** 2))
-            plateau.step(val)
-            done += 1
-            if val < best:
-                best, best_state = val, {k: v.clone() for k, v in net.state_dict().items()}
-        assert best_state is not None
-        net.load_state_dict(best_state)
-        with torch.no_grad():
-            dx_hat = net(xte).double().numpy()[:, 0] * y_sd[0] + y_mu[0]
-        dx = raw["test"][1][:, 0]
-        if ts.meta["form"] == "continuous":
-            dx_hat, dx = dx_hat * ts.period, dx * ts.period
-        eta: EtaResult = prediction_accuracy(dx_hat, dx, min_change[joint])
-        out[joint] = {
-            "eta": eta.to_dict(),
-            "epochs": done,
-            "best_val_mse": best,
-            "seconds": time.perf_counter() - t0,
-        }
+        for j, joint in enumerate(ts.joints)
+    ]
+    if jobs == 1:
+        fits = [_fit_ceiling_joint(t) for t in tasks]
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+            fits = list(pool.map(_fit_ceiling_joint, tasks))
+    out: dict[str, dict] = {}
+    for task, (predicted, record) in zip(tasks, fits, strict=True):
+        dx = task.raw["test"][1][:, 0]
+        scale = ts.period if ts.meta["form"] == "continuous" else 1.0
+        eta: EtaResult = prediction_accuracy(predicted * scale, dx * scale, min_change[task.joint])
+        out[task.joint] = {"eta": eta.to_dict(), **record}
     return out
 
 
