@@ -163,6 +163,7 @@ class CabRig:
         self.answers_lost = 0  #: answers (or states) the scenario's network faults spoiled
         self.start_resends = 0  #: copies of the first state re-sent before the first answer
         self.late_answers = 0  #: periods integrated before the answer to their state came
+        self.first_late_answer_k: int | None = None  #: the first such period
         self.overruns = 0
         # lockstep bookkeeping: does the command answering the last state exist yet?
         self.answered = True
@@ -251,6 +252,8 @@ class CabRig:
         tail = self.params.steps_per_period - head
         if not self.answered:  # real time: the answer missed apply_delay (or never came)
             self.late_answers += 1
+            if self.first_late_answer_k is None:
+                self.first_late_answer_k = self.k
         answer = self._valve_command()
         if tail and not np.array_equal(answer, self.u):
             if head:
@@ -368,6 +371,7 @@ class CabRig:
             "first_answer_k": self.first_answer_k,
             "start_resends": self.start_resends,
             "late_answers": self.late_answers,
+            "first_late_answer_k": self.first_late_answer_k,
             "overruns": self.overruns,
             "stuck_valve_inexact_periods": self.actuators.inexact_periods,
         }

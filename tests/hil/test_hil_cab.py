@@ -154,12 +154,15 @@ def test_periods_integrated_before_their_answer_are_counted_late() -> None:
     loop = Loop(make_rig(), drive({"boom": 0.6, "arm": 0.0}))
     loop.run(30)
     assert loop.rig.snapshot()["late_answers"] == 0  # every answer within the apply delay
+    assert loop.rig.snapshot()["first_late_answer_k"] is None
+    first = loop.rig.k
     loop.answering = False
     loop.run(3)
     assert loop.rig.snapshot()["late_answers"] == 3
     loop.answering = True
     loop.run(2)
     assert loop.rig.snapshot()["late_answers"] == 3
+    assert loop.rig.snapshot()["first_late_answer_k"] == first
 
 
 def test_watchdog_trips_within_250_ms_plus_a_period_and_drive_needs_a_hold() -> None:

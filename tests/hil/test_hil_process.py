@@ -147,17 +147,21 @@ async def test_lockstep_and_realtime_give_the_same_trajectory(tmp_path: Path) ->
 
     lockstep, final = await run("lockstep", 0)
     assert final["late_answers"] == 0 and final["lockstep_timeouts"] == 0
-    # real time equals lockstep only while every answer arrives within the cab's 5 ms
-    # apply delay; on a loaded computer one may not (it then acts a period late, as on the
-    # machine, and the HIL counts it): such an attempt says nothing, try again
+    assert len(lockstep) == 70 and np.any(lockstep["u_boom"] != 0.0)
+    # Real time equals lockstep while every answer arrives within the cab's 5 ms apply delay.
+    # On a loaded computer one may not: period L is then integrated on the old command (as on
+    # the machine), the HIL counts it and names the first, and the records may differ from
+    # row L + 1 on (row L's sensors were read before period L). The rows before must still
+    # be identical; an attempt that went late too early to show that is repeated.
     for attempt in range(3):
         realtime, final = await run("realtime", attempt)
-        if final["late_answers"] == 0:
+        late = final["first_late_answer_k"]
+        same = len(lockstep) if late is None else late + 1
+        if same >= 35:
             break
     else:
-        pytest.fail(f"every real-time attempt had late answers: {final['late_answers']}")
-    assert len(lockstep) == len(realtime) == 70
-    assert np.any(lockstep["u_boom"] != 0.0)
+        pytest.fail(f"every real-time attempt was late before row 35: {final['late_answers']}")
+    assert len(realtime) == 70 and np.any(realtime["u_boom"][:same] != 0.0)  # it drove
     for name in (
         "u_boom",
         "u_arm",
@@ -167,7 +171,7 @@ async def test_lockstep_and_realtime_give_the_same_trajectory(tmp_path: Path) ->
         "true_q_arm",
         "true_p_boom_cap",
     ):
-        assert np.array_equal(lockstep[name], realtime[name]), name
+        assert np.array_equal(lockstep[name][:same], realtime[name][:same]), name
     assert np.array_equal(lockstep["sim_time"], lockstep["t"])  # lockstep t is simulated time
     assert np.all(np.isnan(lockstep["lateness"]))
     assert np.nanmax(realtime["lateness"]) < 0.02
