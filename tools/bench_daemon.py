@@ -32,10 +32,19 @@ in ``daemon/revnm_daemon/configs/tuned/``), each with telemetry on and off.
 of issue 13 or later), alternating with the current tree, so a before/after comparison
 shares one run on a noisy machine.
 
+Scheduling: by default (``--scheduling unit``) this process takes the CPU scheduling of the
+shipped unit, ``systemd/revnm-daemon.service`` (``CPUSchedulingPolicy=fifo``,
+``CPUSchedulingPriority=``), before it starts any daemon, which inherits it, as the unit
+deploys it. The synthetic cab shares it: it stands in for the cab computer, which is another
+computer, so its own wake-ups must not be what is measured. Without the privilege for that
+(CAP_SYS_NICE) the bench runs under the default policy and its JSON says so
+(``scheduling.refused``). ``--scheduling default`` measures without real-time scheduling.
+
 Goal (issue 13): the hybrid with telemetry on, p99 <= 500 us and max <= 2000 us.
 
 Usage: .venv/bin/python tools/bench_daemon.py [--ticks 10000] [--warmup 500]
        [--controllers pd_compensated hybrid] [--telemetry on off] [--baseline DIR]
+       [--scheduling unit|default]
 Exit: 0 every configuration drove (goal met or not, see "goal"); 1 a configuration did not
 measure what it names.
 """
@@ -68,6 +77,7 @@ from revnm_hil.plant import PlantParams, advance, initial_state, measure
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "daemon/revnm_daemon/configs/daemon.yaml"
+UNIT = ROOT / "systemd/revnm-daemon.service"
 TUNED = ROOT / "daemon/revnm_daemon/configs/tuned"
 CONTROLLERS = ("pd_compensated", "hybrid")
 GOAL_P99_US, GOAL_MAX_US = 500.0, 2000.0
@@ -251,6 +261,38 @@ async def _run(
     return out
 
 
+def unit_scheduling(unit: Path = UNIT) -> tuple[str, int]:
+    """(policy, priority) of a systemd unit's ``[Service]`` (``CPUSchedulingPolicy=``,
+    ``CPUSchedulingPriority=``; "other", 0 where it sets none)."""
+    policy, priority = "other", 0
+    for line in unit.read_text().splitlines():
+        key, _, value = line.strip().partition("=")
+        if key == "CPUSchedulingPolicy":
+            policy = value.strip()
+        elif key == "CPUSchedulingPriority":
+            priority = int(value)
+    return policy, priority
+
+
+_POLICIES = {"fifo": "SCHED_FIFO", "rr": "SCHED_RR", "other": "SCHED_OTHER"}
+
+
+def apply_scheduling(policy: str, priority: int) -> dict[str, Any]:
+    """Give this process (and so every daemon it starts) ``policy`` at ``priority``; what was
+    applied, or why not (``refused``)."""
+    name = _POLICIES.get(policy)
+    if name is None:
+        raise ValueError(f"{UNIT}: CPUSchedulingPolicy={policy}: the bench knows {_POLICIES}")
+    out: dict[str, Any] = {"policy": name, "priority": priority, "source": str(UNIT.name)}
+    if name == "SCHED_OTHER":
+        return out
+    try:
+        os.sched_setscheduler(0, getattr(os, name), os.sched_param(priority))
+    except OSError as error:
+        return {"policy": "SCHED_OTHER", "priority": 0, "refused": f"{name} {priority}: {error}"}
+    return out
+
+
 def _warm_plant() -> None:
     """Compile the plant (numba) before any daemon runs: its first call takes ~1 s."""
     machine = load_machine()
@@ -271,11 +313,22 @@ def main() -> int:
     parser.add_argument(
         "--baseline", type=Path, default=None, help="also run the daemon of this source tree"
     )
+    parser.add_argument(
+        "--scheduling",
+        choices=("unit", "default"),
+        default="unit",
+        help="unit: the shipped systemd unit's CPU scheduling (SCHED_FIFO); default: none",
+    )
     args = parser.parse_args()
     if args.ticks < 100 or args.warmup < 50:
         parser.error("need --ticks >= 100 and --warmup >= 50 (arming takes 20 states)")
     if args.baseline is not None and not (args.baseline / "daemon/revnm_daemon").is_dir():
         parser.error(f"--baseline {args.baseline}: no daemon/revnm_daemon in it")
+    scheduling = (
+        apply_scheduling(*unit_scheduling())
+        if args.scheduling == "unit"
+        else {"policy": "SCHED_OTHER", "priority": 0, "source": "--scheduling default"}
+    )
     _warm_plant()
     trees = [None] if args.baseline is None else [args.baseline.resolve(), None]
     runs = []
@@ -306,8 +359,10 @@ def main() -> int:
         lat = judged[0]["latency_us"]
         goal["met"] = bool(lat["p99"] <= GOAL_P99_US and lat["max"] <= GOAL_MAX_US)
         goal["p99_us"], goal["max_us"] = lat["p99"], lat["max"]
+    goal["scheduling"] = scheduling["policy"]
     result = {
         "goal": goal,
+        "scheduling": scheduling,
         "runs": runs,
         "host": {
             "cpus": os.cpu_count(),

@@ -54,3 +54,13 @@ def test_unit_is_notify_with_watchdog_and_restart() -> None:
     text = UNIT.read_text()
     for line in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "NoNewPrivileges=yes"):
         assert line in text
+
+
+def test_unit_runs_the_daemon_real_time_and_locks_the_policy() -> None:
+    # SCHED_FIFO set by systemd (what tools/bench_daemon.py measures with), and the daemon
+    # cannot change it afterwards
+    text = UNIT.read_text()
+    for line in ("CPUSchedulingPolicy=fifo", "RestrictRealtime=yes"):
+        assert re.search(rf"^{line}$", text, re.M), line
+    priority = re.search(r"^CPUSchedulingPriority=(\d+)$", text, re.M)
+    assert priority and 1 <= int(priority.group(1)) <= 99
