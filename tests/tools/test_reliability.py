@@ -138,3 +138,11 @@ async def test_soak_quick_has_one_telemetry_row_per_accepted_state(tmp_path: Pat
     assert result["sim_s"] >= rel.SIZES["soak"][1] * rel.PERIOD
     assert result["rss_kb"]["warm_up"] and result["rss_kb"]["end"]
     assert result["telemetry_rows"] == result["accepted_states"] > 0
+
+
+def test_an_unknown_controller_is_refused_before_any_item_runs(tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        rel.main(["--controller", "no_such_controller", "--out", str(tmp_path)])
+    assert exit_.value.code == 2
+    assert "no_such_controller" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing ran

@@ -135,8 +135,11 @@ CASES: dict[str, FaultCase] = {
 QUICK_CASES = ("sensor_nan", "sensor_stuck_arm", "pump_failure", "operator_release")
 
 
-async def _run_case(name: str, case: FaultCase, out: Path, seed: int) -> dict[str, Any]:
-    """One session with the case's fault; the record, the daemon's transitions, exit codes."""
+async def _run_case(
+    name: str, case: FaultCase, out: Path, seed: int, controller: str = "hybrid"
+) -> dict[str, Any]:
+    """One session with the case's fault and the tuned `controller`; the record, the
+    daemon's transitions, exit codes."""
     folder = out / name
     folder.mkdir(parents=True, exist_ok=True)
     hil_args = ["--seed", str(seed)]
@@ -144,7 +147,7 @@ async def _run_case(name: str, case: FaultCase, out: Path, seed: int) -> dict[st
         scenario = folder / f"faults-{name}.yaml"
         scenario.write_text(yaml.safe_dump({"faults": case.faults}, sort_keys=False))
         hil_args += ["--scenario", str(scenario)]
-    spec = evaluation.load_controller("hybrid")
+    spec = evaluation.load_controller(controller)
     session = ClosedLoopSession(
         folder, hil_args=tuple(hil_args), task=long_task(20), controller=dict(spec.controller)
     )
@@ -263,12 +266,16 @@ def analyse(name: str, case: FaultCase, run: dict[str, Any]) -> dict[str, Any]:
     return result
 
 
-async def machine_faults(out: Path, size: int = len(CASES), seed: int = 0) -> dict[str, Any]:
-    """Run the first `size` cases, :data:`QUICK_CASES` first, then the rest of :data:`CASES`."""
+async def machine_faults(
+    out: Path, size: int = len(CASES), seed: int = 0, controller: str = "hybrid"
+) -> dict[str, Any]:
+    """Run the first `size` cases, :data:`QUICK_CASES` first, then the rest of :data:`CASES`,
+    with the tuned `controller` (:func:`revnm_tools.evaluation.load_controller`)."""
     names = [*QUICK_CASES, *(n for n in CASES if n not in QUICK_CASES)][:size]
     cases: dict[str, Any] = {}
     for name in names:
-        cases[name] = analyse(name, CASES[name], await _run_case(name, CASES[name], out, seed))
+        run = await _run_case(name, CASES[name], out, seed, controller)
+        cases[name] = analyse(name, CASES[name], run)
     checks = [
         {**c, "name": f"{name}: {c['name']}"} for name, r in cases.items() for c in r["checks"]
     ]

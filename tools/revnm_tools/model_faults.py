@@ -227,10 +227,6 @@ def model_file_bytes(kind: str, seed: int = 0) -> bytes:
     return mismatched_model_bytes(kind)
 
 
-def _hybrid() -> ControllerSpec:
-    return load_controller("hybrid")
-
-
 def _counters(log_text: str) -> dict[str, int]:
     stopped = log_events(log_text, "stopped")
     return dict(stopped[-1].get("counters", {})) if stopped else {}
@@ -366,8 +362,9 @@ def _partial_checks(name: str, run: dict[str, Any], pd: dict[str, Any]) -> list[
     ]
 
 
-async def _partial_nan(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], list[int]]:
-    hybrid = _hybrid()
+async def _partial_nan(
+    out: Path, seed: int, hybrid: ControllerSpec
+) -> tuple[dict[str, Any], list[Check], list[int]]:
     pd_part = {k: hybrid.controller[k] for k in ("kp", "kd", "scale")}
     file = out / f"{PARTIAL}.onnx"
     out.mkdir(parents=True, exist_ok=True)
@@ -403,11 +400,11 @@ async def _partial_nan(out: Path, seed: int) -> tuple[dict[str, Any], list[Check
 # --- 2. files refused at start -----------------------------------------------------------------
 
 
-async def _refused_starts(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], list[int]]:
+async def _refused_starts(
+    out: Path, seed: int, hybrid: ControllerSpec
+) -> tuple[dict[str, Any], list[Check], list[int]]:
     out.mkdir(parents=True, exist_ok=True)
-    session = ClosedLoopSession(
-        out, hil_args=("--seed", str(seed)), controller=_hybrid().controller
-    )
+    session = ClosedLoopSession(out, hil_args=("--seed", str(seed)), controller=hybrid.controller)
     config = yaml.safe_load(session.config.read_text())
     results: dict[str, Any] = {}
     await session.hil.start()
@@ -506,12 +503,13 @@ def _model_in_use(name: str, window: dict[str, int]) -> Check:
     )
 
 
-async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], list[int]]:
+async def _deploys(
+    out: Path, seed: int, hybrid: ControllerSpec
+) -> tuple[dict[str, Any], list[Check], list[int]]:
     deployed = out / "models" / SHIPPED_MODEL.name
     _export().deploy_bytes(SHIPPED_MODEL.read_bytes(), deployed)
     files = {kind: model_file_bytes(kind, seed) for kind in DEPLOY_FILES}
     (out / "session").mkdir(parents=True, exist_ok=True)
-    hybrid = _hybrid()
     session = ClosedLoopSession(
         out / "session",
         hil_args=("--seed", str(seed)),
@@ -648,14 +646,18 @@ async def _deploys(out: Path, seed: int) -> tuple[dict[str, Any], list[Check], l
 # --- the item ----------------------------------------------------------------------------------
 
 
-async def model_faults(out: Path, size: int = 0, seed: int = 0) -> dict[str, Any]:
+async def model_faults(
+    out: Path, size: int = 0, seed: int = 0, controller: str = "hybrid"
+) -> dict[str, Any]:
     """The item (module docstring); `size` is unused (every case runs once), `seed` seeds
-    the HIL and the random bytes."""
+    the HIL and the random bytes, `controller` names the tuned model-based controller
+    (:func:`revnm_tools.evaluation.load_controller`)."""
     out.mkdir(parents=True, exist_ok=True)
     wall0 = time.monotonic()
-    nan, nan_checks, nan_codes = await _partial_nan(out / "nan", seed)
-    start, start_checks, start_codes = await _refused_starts(out / "start", seed)
-    deploy, deploy_checks, deploy_codes = await _deploys(out / "deploy", seed)
+    hybrid = load_controller(controller)
+    nan, nan_checks, nan_codes = await _partial_nan(out / "nan", seed, hybrid)
+    start, start_checks, start_codes = await _refused_starts(out / "start", seed, hybrid)
+    deploy, deploy_checks, deploy_codes = await _deploys(out / "deploy", seed, hybrid)
     findings: list[str] = []
     return {
         "seed": seed,

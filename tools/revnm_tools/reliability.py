@@ -87,7 +87,11 @@ checks ``{"name", "goal", "value", "passed"}``.
 8. ``model``: a model that outputs NaN, corrupt and mismatched ONNX files at start and at
    deploy (:mod:`revnm_tools.model_faults`).
 
+Items 5-8 run the tuned controller ``--controller NAME`` (default ``hybrid``; e.g.
+``hybrid_damped``, issue 14's damped hybrid), items 1-4 the shipped daemon configuration.
+
 Usage: tools/reliability.py [--quick] [--only ITEM ...] [--seed 0] [--out DIR]
+       [--controller hybrid]
 """
 
 from __future__ import annotations
@@ -930,13 +934,13 @@ def _slug(level: str) -> str:
 
 
 async def degradation(
-    out: Path, size: int = len(DEGRADATION_LEVELS), seed: int = 0
+    out: Path, size: int = len(DEGRADATION_LEVELS), seed: int = 0, controller: str = "hybrid"
 ) -> dict[str, Any]:
-    """Item 5 (module docstring): the tuned hybrid controller at each network level."""
+    """Item 5 (module docstring): the tuned `controller` at each network level."""
     from revnm_tools import evaluation  # noqa: PLC0415 (loads the machine and the models)
 
     out.mkdir(parents=True, exist_ok=True)
-    spec = evaluation.load_controller("hybrid")
+    spec = evaluation.load_controller(controller)
     levels = list(DEGRADATION_LEVELS)[:size]
     wall0 = time.monotonic()
     per: dict[str, dict[str, Any]] = {}
@@ -1095,15 +1099,20 @@ policy itself has its own tests (tests/core/test_control_overrun.py, the daemon'
 
 
 async def soak(
-    out: Path, ticks: int = SOAK_FULL_TICKS, seed: int = 0, *, overruns_trip: bool = True
+    out: Path,
+    ticks: int = SOAK_FULL_TICKS,
+    seed: int = 0,
+    controller: str = "hybrid",
+    *,
+    overruns_trip: bool = True,
 ) -> dict[str, Any]:
-    """Item 6 (module docstring): `ticks` periods of the tuned hybrid controller, 2 % loss.
+    """Item 6 (module docstring): `ticks` periods of the tuned `controller`, 2 % loss.
 
     ``overruns_trip=False`` applies :data:`SOAK_NO_OVERRUN_TRIP` (the test suite's soak)."""
     from revnm_tools import evaluation  # noqa: PLC0415 (loads the machine and the models)
 
     out.mkdir(parents=True, exist_ok=True)
-    spec = evaluation.load_controller("hybrid")
+    spec = evaluation.load_controller(controller)
     scenario = out / "soak.yaml"
     scenario.write_text(
         yaml.safe_dump(
@@ -1286,6 +1295,11 @@ ITEMS: dict[str, Callable[[Path, int, int], Awaitable[dict[str, Any]]]] = {
 }
 
 
+CONTROLLER_ITEMS = ("degradation", "soak", "faults", "model")
+"""Items that run a tuned controller (``--controller``, default the shipped ``hybrid``); the
+link items (1-4) run the shipped daemon configuration: they test the link, not the law."""
+
+
 def _versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version  # noqa: PLC0415
 
@@ -1297,13 +1311,20 @@ def _versions() -> dict[str, str]:
 
 
 async def run_campaign(
-    out: Path, *, quick: bool = False, only: list[str] | None = None, seed: int = 0
+    out: Path,
+    *,
+    quick: bool = False,
+    only: list[str] | None = None,
+    seed: int = 0,
+    controller: str = "hybrid",
 ) -> dict[str, Any]:
-    """Run the selected items into `out` and write report.json / report.md there."""
+    """Run the selected items into `out` and write report.json / report.md there; the items
+    of :data:`CONTROLLER_ITEMS` run the tuned `controller`."""
     out.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {
         "seed": seed,
         "quick": quick,
+        "controller": controller,
         "versions": _versions(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "items": {},
@@ -1313,7 +1334,10 @@ async def run_campaign(
         size = SIZES[name][1 if quick else 0]
         t0 = time.monotonic()
         try:
-            result = await ITEMS[name](out / name, size, seed)
+            if name in CONTROLLER_ITEMS:
+                result = await ITEMS[name](out / name, size, seed, controller)
+            else:
+                result = await ITEMS[name](out / name, size, seed)
         except Exception as exc:  # an item failing is a result, not the end of the campaign
             result = {
                 "error": repr(exc),
@@ -1332,7 +1356,8 @@ def markdown(report: dict[str, Any]) -> str:
     """The report's table: item, check, goal, measured, pass/fail."""
     lines = [
         f"# Reliability campaign (seed {report['seed']}, "
-        f"{'quick' if report['quick'] else 'full'}, {report['wall_s']:.0f} s)",
+        f"{'quick' if report['quick'] else 'full'}, controller "
+        f"{report.get('controller', 'hybrid')}, {report['wall_s']:.0f} s)",
         "",
         "| item | check | goal | measured | result |",
         "| --- | --- | --- | --- | --- |",
@@ -1370,9 +1395,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--only", nargs="+", choices=list(ITEMS), help="items to run")
     parser.add_argument("--seed", type=int, default=0, help="seed of every random draw")
     parser.add_argument("--out", type=Path, default=None, help="folder for report and runs")
+    parser.add_argument(
+        "--controller",
+        default="hybrid",
+        help="tuned controller of items 5-8: a name in daemon/revnm_daemon/configs/tuned "
+        "(hybrid, hybrid_damped, ...) or a path to a tuned file",
+    )
     args = parser.parse_args(argv)
+    try:
+        from revnm_tools.evaluation import load_controller  # noqa: PLC0415 (loads models)
+
+        load_controller(args.controller)
+    except (OSError, ValueError) as error:
+        parser.error(f"--controller {args.controller}: {error}")
     out = args.out or Path(tempfile.mkdtemp(prefix="revnm-reliability-"))
-    report = asyncio.run(run_campaign(out, quick=args.quick, only=args.only, seed=args.seed))
+    campaign = run_campaign(
+        out, quick=args.quick, only=args.only, seed=args.seed, controller=args.controller
+    )
+    report = asyncio.run(campaign)
     print(markdown(report))
     print(f"report.json, report.md and the runs in {out}")
     sys.exit(0 if report["passed"] else 1)
