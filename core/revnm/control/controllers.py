@@ -214,6 +214,11 @@ class PDController:
         self.integrator = integrator if integrator is not None and integrator.active else None
         self.damping = damping if damping is not None and damping.active else None
         self.component_names = self._option_names(type(self).component_names)
+        # direction * gain per joint as Python floats, the product numpy forms first in
+        # d * kp * (q_ref - q): the tick's PD in floats gives the same bits (see _pd)
+        self._dkp = (self.direction * gains.kp).tolist()
+        self._dkd = (self.direction * gains.kd).tolist()
+        self._dkff = (self.direction * gains.kff).tolist()
 
     def _option_names(self, names: tuple[str, ...]) -> tuple[str, ...]:
         """``names`` plus the components of the options in use (:mod:`revnm.control.damping`):
@@ -234,12 +239,24 @@ class PDController:
             self.integrator.reset()
 
     def _pd(self, ref: Reference, m: Measurement) -> dict[str, FloatArray]:
-        g, d = self.gains, self.direction
-        return {
-            "proportional": d * g.kp * (ref.q - m.q),
-            "derivative": d * g.kd * (ref.qd - m.qd),
-            "feedforward": d * g.kff * ref.qd,
-        }
+        """The PD's components (fresh arrays, for telemetry). Real-time path."""
+        return self._pd_parts(ref, m)[0]
+
+    def _pd_parts(
+        self, ref: Reference, m: Measurement
+    ) -> tuple[dict[str, FloatArray], list[float]]:
+        """The PD's components (arrays, for telemetry) and their sum v per joint.
+
+        Real-time path, in Python floats: on (n,) arrays every numpy operation costs about
+        1 us, a float one 30 ns. The same IEEE operations in the same order as the array
+        form ``d * kp * (q_ref - q)`` etc. and ``(p + d) + ff``, so the same bits."""
+        rq, rqd = _floats(ref.q), _floats(ref.qd)
+        p = [a * (r - q) for a, r, q in zip(self._dkp, rq, _floats(m.q), strict=True)]
+        d = [a * (r - q) for a, r, q in zip(self._dkd, rqd, _floats(m.qd), strict=True)]
+        f = [a * r for a, r in zip(self._dkff, rqd, strict=True)]
+        rows = np.array((p, d, f))  # one build, the components as its rows (views)
+        parts = {"proportional": rows[0], "derivative": rows[1], "feedforward": rows[2]}
+        return parts, [a + b + c for a, b, c in zip(p, d, f, strict=True)]
 
     def update(
         self,
@@ -250,42 +267,48 @@ class PDController:
         hold_integrators: bool = False,
     ) -> ControlOutput:
         """Real-time path."""
-        parts = self._pd(reference, measurement)
-        v = parts["proportional"] + parts["derivative"] + parts["feedforward"]
+        parts, v = self._pd_parts(reference, measurement)
         v = self._integrated(v, parts, reference, measurement, dt, hold_integrators)
         u = self._damped(self._output(v, parts), parts, measurement, dt)
-        return ControlOutput(u, parts)
+        return ControlOutput(np.array(u), parts)
 
     def _integrated(
         self,
-        v: FloatArray,
+        v: list[float],
         parts: dict[str, FloatArray],
         ref: Reference,
         m: Measurement,
         dt: float,
         hold: bool,
-    ) -> FloatArray:
+    ) -> list[float]:
         """``v`` plus the integral action (valve side of the joint-space sum, like the PD),
-        when configured. Real-time path."""
+        when configured. Real-time path (floats in and out, as :meth:`_pd`)."""
         if self.integrator is None:
             return v
         w = self.integrator.update(ref.q - m.q, dt, hold=hold)
         parts["integral"] = i = self.direction * w
-        return v + i
+        return [a + b for a, b in zip(v, i.tolist(), strict=True)]
 
-    def _output(self, v: FloatArray, parts: dict[str, FloatArray]) -> FloatArray:
+    def _output(self, v: list[float], parts: dict[str, FloatArray]) -> list[float]:
         """The command from the PD sum ``v`` (subclasses shape it, adding their parts)."""
         return v
 
     def _damped(
-        self, u: FloatArray, parts: dict[str, FloatArray], m: Measurement, dt: float
-    ) -> FloatArray:
+        self, u: list[float], parts: dict[str, FloatArray], m: Measurement, dt: float
+    ) -> list[float]:
         """``u`` plus the pressure feedback (valve side, after any dead-zone inverse: see
-        :mod:`revnm.control.damping`), when configured. Real-time path."""
+        :mod:`revnm.control.damping`), when configured. Real-time path (floats)."""
         if self.damping is None:
             return u
         parts["damping"] = d = self.damping.update(m.pressures, dt)
-        return u + d
+        return [a + b for a, b in zip(u, d.tolist(), strict=True)]
+
+
+def _floats(values: FloatArray) -> list[float]:
+    """(n,) values as Python floats (an ndarray's ``tolist``, the fast case). Real-time path."""
+    if type(values) is np.ndarray and values.dtype == np.float64:
+        return values.tolist()
+    return np.asarray(values, dtype=float).tolist()
 
 
 def smooth_dead_zone_inverse(
@@ -387,6 +410,10 @@ class DeadZoneCompensatedPD(PDController):
         self._d_right = scale * params.dead_zone[:, 1]
         self._half = scale * 0.5 * params.hysteresis
         self._eps = params.smoothing
+        # smooth_dead_zone_inverse's sums of constants, as floats for the tick (_output)
+        self._right_floats = (self._d_right + self._half).tolist()
+        self._left_floats = (self._d_left - self._half).tolist()
+        self._eps_floats = np.broadcast_to(self._eps, self.direction.shape).tolist()
 
     @classmethod
     def from_machine(  # type: ignore[override]
@@ -398,10 +425,19 @@ class DeadZoneCompensatedPD(PDController):
             params or DeadZoneParams.from_machine(machine),
         )
 
-    def _output(self, v: FloatArray, parts: dict[str, FloatArray]) -> FloatArray:
-        """The smooth dead-zone inverse of the PD sum. Real-time path."""
-        u = smooth_dead_zone_inverse(v, self._d_left, self._d_right, self._half, self._eps)
-        parts["compensation"] = u - v
+    def _output(self, v: list[float], parts: dict[str, FloatArray]) -> list[float]:
+        """The smooth dead-zone inverse of the PD sum: :func:`smooth_dead_zone_inverse` in
+        floats, the same operations in the same order (numpy's tanh on the array of
+        v / eps: math.tanh differs from it in the last bit). Real-time path."""
+        scaled = [a / e for a, e in zip(v, self._eps_floats, strict=True)]
+        u = [
+            a + r * (phi := 0.5 * (1.0 + th)) + lft * (1.0 - phi)
+            for a, th, r, lft in zip(
+                v, np.tanh(np.array(scaled)).tolist(), self._right_floats, self._left_floats,
+                strict=True,
+            )
+        ]  # fmt: skip
+        parts["compensation"] = np.array([a - b for a, b in zip(u, v, strict=True)])
         return u
 
 

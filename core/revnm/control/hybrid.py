@@ -85,6 +85,7 @@ from revnm.control.controllers import (
     DeadZoneCompensatedPD,
     DeadZoneParams,
     PDGains,
+    _floats,
 )
 from revnm.control.damping import ErrorIntegrator, PressureFeedback, ResidualObserver
 from revnm.control.estimation import DerivativeEstimator, Measurement
@@ -282,6 +283,12 @@ class HybridController(DeadZoneCompensatedPD):
         )
         self.backstepping = backstepping
         self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)
+        self._r = list(zip(self.r1.tolist(), self.r2.tolist(), self.r3.tolist(), strict=True))
+        n = len(joints)
+        # the model_fault observation's two values, shared by the ticks (read-only: a tick's
+        # result is never changed afterwards)
+        self._no_fault, self._all_fault = np.zeros(n), np.ones(n)
+        self._no_fault.flags.writeable = self._all_fault.flags.writeable = False
         self.limits = limits or HybridLimits()
         self.joints = tuple(joints)
         self.fault_ticks = 0
@@ -329,6 +336,10 @@ class HybridController(DeadZoneCompensatedPD):
         self._h_hi = [sc.h_lo + (1.0 + lim.input_margin) * sc.h_span for sc in scales]
         self._h_rej_lo = [sc.h_lo - lim.reject_margin * sc.h_span for sc in scales]
         self._h_rej_hi = [sc.h_lo + (1.0 + lim.reject_margin) * sc.h_span for sc in scales]
+        # the same bounds for every joint's h at once (FeatureHistory.gather_all's order)
+        self._all_lo, self._all_hi = np.concatenate(self._h_lo), np.concatenate(self._h_hi)
+        self._all_rej_lo = np.concatenate(self._h_rej_lo)
+        self._all_rej_hi = np.concatenate(self._h_rej_hi)
         n = len(self.joints)
         self._t_estimator = DerivativeEstimator(2 * n, period=period, window=lim.t_window)
         self.reset()
@@ -349,12 +360,13 @@ class HybridController(DeadZoneCompensatedPD):
             self.observer.reset()
         self.history.reset()
         self.ref_history.reset()
-        self._u_inv = np.zeros(len(self.joints))
-        self._t_estimator.reset()
         n = len(self.joints)
-        self._predicted_q = np.full(n, np.nan)
-        self._residual_mean = np.zeros(n)
-        self._warned = np.zeros(n, dtype=bool)
+        # the tick's own state as Python floats (update: floats on the real-time path)
+        self._u_inv = [0.0] * n
+        self._t_estimator.reset()
+        self._predicted_q = [math.nan] * n
+        self._residual_mean = [0.0] * n
+        self._warned = [False] * n
         self._in_fault = False
 
     def update(
@@ -365,53 +377,62 @@ class HybridController(DeadZoneCompensatedPD):
         *,
         hold_integrators: bool = False,
     ) -> ControlOutput:
-        """Real-time path."""
+        """Real-time path. The arithmetic runs per joint on Python floats: on (n,) arrays
+        each numpy operation costs about 1 us, a float one 30 ns. Each float expression is
+        the array expression it replaces, the same IEEE operations in the same order, so the
+        commands are the same bits; arrays are built only for what the tick hands on
+        (components, observations, u), numpy kept where it computes differently (tanh, the
+        estimators' BLAS products)."""
         m = measurement
-        parts = self._pd(reference, m)
+        parts, v = self._pd_parts(reference, m)
         notes: list[str] = []
         residual = self._observe(m, dt, notes)
         inversion, fault = self._inversion(reference, m)
-        fault_flag = np.zeros(len(self.joints))
+        fault_flag = self._no_fault
         reported = None
         if fault is not None:
             self.fault_ticks += 1
-            fault_flag[:] = 1.0
-            inversion = np.zeros(len(self.joints))
+            fault_flag = self._all_fault
+            inversion = [0.0] * len(self.joints)
             if not self._in_fault:
                 reported = fault
                 notes.append(f"model fault, PD alone: {fault}")
             self._in_fault = True
         else:
             self._in_fault = False
-        parts["inversion"] = inversion
-        v = parts["proportional"] + parts["derivative"] + parts["feedforward"] + inversion
+        parts["inversion"] = np.array(inversion)
+        v = [a + b for a, b in zip(v, inversion, strict=True)]
         v = self._integrated(v, parts, reference, m, dt, hold_integrators)
+        residual = np.array(residual)
         if self.observer is not None:  # the model's unpredicted rate, fed back (damping.py)
             parts["disturbance"] = w = self.direction * self.observer.update(residual, dt)
-            v = v + w
+            v = [a + b for a, b in zip(v, w.tolist(), strict=True)]
         u = self._damped(self._output(v, parts), parts, m, dt)
         return ControlOutput(
-            u,
+            np.array(u),
             parts,
             reported,
             observations={"model_residual": residual, "model_fault": fault_flag},
             notes=tuple(notes),
         )
 
-    def _observe(self, m: Measurement, dt: float, notes: list[str]) -> FloatArray:
+    def _observe(self, m: Measurement, dt: float, notes: list[str]) -> list[float]:
         """The residual of last tick's one-period prediction of q (rad); NaN when there is
-        none (no prediction, or the tick is not one period after it)."""
+        none (no prediction, or the tick is not one period after it). Real-time path."""
         lim = self.limits
-        residual = m.q - self._predicted_q
+        n = len(self.joints)
         if abs(dt - self.model_period) > 0.25 * self.model_period:
-            residual = np.full_like(residual, np.nan)
-        self._predicted_q = np.full(len(self.joints), np.nan)
+            residual = [math.nan] * n
+        else:
+            residual = [a - b for a, b in zip(_floats(m.q), self._predicted_q, strict=True)]
+        self._predicted_q = [math.nan] * n
         alpha = min(1.0, dt / lim.observer_time)
+        means = self._residual_mean
         for i, r in enumerate(residual):
             if not math.isfinite(r):
                 continue
-            self._residual_mean[i] += alpha * (abs(r) - self._residual_mean[i])
-            mean = self._residual_mean[i]
+            means[i] += alpha * (abs(r) - means[i])
+            mean = means[i]
             if mean > lim.observer_bound and not self._warned[i]:
                 self._warned[i] = True
                 notes.append(
@@ -423,12 +444,20 @@ class HybridController(DeadZoneCompensatedPD):
         return residual
 
     def _model_inputs(self, history: FeatureHistory) -> tuple[list[FloatArray], str | None]:
-        """h per joint clipped to the training range, or the reason they are unusable."""
+        """h per joint clipped to the training range, or the reason they are unusable.
+
+        Real-time path: every joint's h checked and clipped at once (one gather, the
+        bounds concatenated); only inputs that fail the check are looked at per joint, in
+        joint order, for the reason."""
+        h, splits = history.gather_all()
+        if ((h >= self._all_rej_lo) & (h <= self._all_rej_hi)).all():  # NaN fails
+            clipped = np.minimum(np.maximum(h, self._all_lo), self._all_hi)  # = clip
+            return [clipped[a:b] for a, b in splits], None
         hs: list[FloatArray] = []
         for i, joint in enumerate(self.joints):
             h = history.gather(i)
-            if ((h >= self._h_rej_lo[i]) & (h <= self._h_rej_hi[i])).all():  # NaN fails
-                hs.append(np.minimum(np.maximum(h, self._h_lo[i]), self._h_hi[i]))  # = clip
+            if ((h >= self._h_rej_lo[i]) & (h <= self._h_rej_hi[i])).all():
+                hs.append(np.minimum(np.maximum(h, self._h_lo[i]), self._h_hi[i]))
                 continue
             bad = ~np.isfinite(h)
             if bad.any():
@@ -442,7 +471,8 @@ class HybridController(DeadZoneCompensatedPD):
 
     def _predict(self, history: FeatureHistory) -> tuple[Any, str | None]:
         """(T (J, 3), S (J,), x2, x3, dx1, dx2) at the history's newest sample, physical units
-        except T and S; or None and the reason the model could not be used."""
+        except T and S, as lists of floats per joint; or None and the reason the model could
+        not be used."""
         mark = self.stage_timer
         hs, fault = self._model_inputs(history)
         if mark is not None:
@@ -461,16 +491,19 @@ class HybridController(DeadZoneCompensatedPD):
         self, history: FeatureHistory, t: FloatArray, s: FloatArray
     ) -> tuple[Any, str | None]:
         """:meth:`_predict` from the model's T (J, 3) and S (J,) for ``history``. Real-time
-        path."""
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+        path (floats)."""
+        t_rows, s_values = np.asarray(t).tolist(), np.asarray(s).tolist()
+        isfinite = math.isfinite
+        if not (all(isfinite(x) for row in t_rows for x in row) and all(map(isfinite, s_values))):
             return None, "model output not finite"
-        n = len(self.joints)
-        states = history.newest_states()
-        x2, x3 = states[:, 1].copy(), states[:, 2].copy()
-        d1, d2 = np.empty(n), np.empty(n)
-        for i in range(n):
-            d1[i], d2[i] = self.scales[i].changes(t[i], float(x2[i]), float(x3[i]))
-        return (t, s, x2, x3, d1, d2), None
+        states = history.newest_states().tolist()
+        x2, x3 = [row[1] for row in states], [row[2] for row in states]
+        d1, d2 = [], []
+        for scales, ti, a, b in zip(self.scales, t_rows, x2, x3, strict=True):
+            c1, c2 = scales.changes(ti, a, b)
+            d1.append(c1)
+            d2.append(c2)
+        return (t_rows, s_values, x2, x3, d1, d2), None
 
     def _predict_both(self, on_reference: bool) -> tuple[Any, str | None, Any]:
         """:meth:`_predict` of the measured history, and with ``on_reference`` that of the
@@ -496,10 +529,11 @@ class HybridController(DeadZoneCompensatedPD):
         state = self._state(self.history, t_pair[0], s_pair[0])
         return (*state, self._state(self.ref_history, t_pair[1], s_pair[1]))
 
-    def _inversion(self, ref: Reference, m: Measurement) -> tuple[FloatArray, str | None]:
-        """u_inv per joint (valve units) and None, or zeros and the fault's reason."""
+    def _inversion(self, ref: Reference, m: Measurement) -> tuple[list[float], str | None]:
+        """u_inv per joint (valve units) and None, or zeros and the fault's reason.
+        Real-time path (floats: see :meth:`update`)."""
         n = len(self.joints)
-        zero = np.zeros(n)
+        zero = [0.0] * n
         lim = self.limits
         if self.stage_timer is not None:
             self.stage_timer("controller")
@@ -528,39 +562,52 @@ class HybridController(DeadZoneCompensatedPD):
         if fault is not None:
             return zero, fault
         per_period = self.form == "discrete"
-        self._predicted_q = m.q + (state[4] if per_period else state[4] * self.model_period)
+        q = _floats(m.q)
+        if per_period:
+            self._predicted_q = [a + b for a, b in zip(q, state[4], strict=True)]
+        else:
+            period = self.model_period
+            self._predicted_q = [a + b * period for a, b in zip(q, state[4], strict=True)]
+        rq = _floats(ref.q)
         if on_reference:
             used, fault = self._predict(self.ref_history) if on_ref is None else on_ref
             if fault is not None:
                 return zero, fault
-            x1 = ref.q
+            x1 = rq
         else:
-            used, x1 = state, m.q
+            used, x1 = state, q
         t, s, x2, x3, d1, d2 = used
         step = self.model_period if per_period else 1.0
-        rate, accel = d1 / step, d2 / step
-        t1, t2 = rate - x2, accel - x3
-        d_first, d_second = self._t_estimator.update(m.t, np.concatenate([t1, t2]))
+        rate, accel = [a / step for a in d1], [a / step for a in d2]
+        t1 = [a - b for a, b in zip(rate, x2, strict=True)]
+        t2 = [a - b for a, b in zip(accel, x3, strict=True)]
+        d_first, d_second = self._t_estimator.update(m.t, t1 + t2)
         w = lim.derivative_weight
-        t1_dot, t1_ddot, t2_dot = w * d_first[:n], w * d_second[:n], w * d_first[n:]
-        z1 = x1 - ref.q  # eq 16
-        z1_dot = rate - ref.qd  # = T1 + x2 - x2_ref
-        z1_ddot = accel + t1_dot - ref.qdd  # = T2 + x3 + T1' - x3_ref
-        jerk = ref.qddd - t2_dot - t1_ddot - self.r1 * z1 - self.r2 * z1_dot - self.r3 * z1_ddot
-        u = np.empty(n)
-        for i in range(n):  # eq 21
-            u[i] = self.scales[i].command(float(t[i, 2]), float(s[i]), float(jerk[i] * step))
-        if not np.all(np.isfinite(u)):
+        d_first, d_second = d_first.tolist(), d_second.tolist()
+        t1_dot = [w * a for a in d_first[:n]]
+        t1_ddot = [w * a for a in d_second[:n]]
+        t2_dot = [w * a for a in d_first[n:]]
+        rqd, rqdd, rqddd = _floats(ref.qd), _floats(ref.qdd), _floats(ref.qddd)
+        u = []
+        for i, (r1, r2, r3) in enumerate(self._r):
+            z1 = x1[i] - rq[i]  # eq 16
+            z1_dot = rate[i] - rqd[i]  # = T1 + x2 - x2_ref
+            z1_ddot = accel[i] + t1_dot[i] - rqdd[i]  # = T2 + x3 + T1' - x3_ref
+            jerk = rqddd[i] - t2_dot[i] - t1_ddot[i] - r1 * z1 - r2 * z1_dot - r3 * z1_ddot
+            u.append(self.scales[i].command(t[i][2], s[i], jerk * step))  # eq 21
+        if not all(map(math.isfinite, u)):
             return zero, "model command not finite"
-        if np.any(np.abs(u) > lim.reject_command):
-            i = int(np.argmax(np.abs(u)))
+        if any(abs(x) > lim.reject_command for x in u):
+            i = max(range(n), key=lambda k: abs(u[k]))  # the first largest, as np.argmax
             return zero, f"{self.joints[i]}: model command {u[i]:.2f} beyond +-{lim.reject_command}"
-        u = np.clip(u, -lim.command_limit, lim.command_limit)
+        limit = lim.command_limit
+        u = [min(max(x, -limit), limit) for x in u]  # = np.clip of finite values
         if lim.smoothing_time > 0.0:  # first-order low-pass: the one-period inverse is deadbeat
             a = self.model_period / (lim.smoothing_time + self.model_period)
-            u = self._u_inv + a * (u - self._u_inv)
+            u = [p + a * (x - p) for p, x in zip(self._u_inv, u, strict=True)]
         self._u_inv = u
-        return lim.inversion_share * u, None
+        share = lim.inversion_share
+        return [share * x for x in u], None
 
 
 def _ahead(ref: Reference, dt: float) -> Reference:
