@@ -144,6 +144,12 @@ class DerivativeEstimator:
 
     def update(self, t: float, q: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Add the sample (t s, q rad); return (qd rad/s, qdd rad/s^2) at t. Real-time path."""
+        est = self.estimate(t, q)
+        return est[0], est[1]
+
+    def estimate(self, t: float, q: FloatArray | list[float]) -> FloatArray:
+        """:meth:`update` as one (2, n) array, rows qd and qdd (a caller that wants floats
+        takes both with one ``tolist``). Real-time path."""
         t = float(t)
         times = self._t
         count = self._count
@@ -165,8 +171,7 @@ class DerivativeEstimator:
         window = self.window
         self._count = k = min(count + 1, window)
         if k < 2:
-            zero = np.zeros(self.n_joints)
-            return zero, zero.copy()
+            return np.zeros((2, self.n_joints))
         if self._uniform_run >= k:  # the last k samples on the grid
             w = self._uniform[k]
         else:  # a lost sample: fit on the actual times
@@ -174,8 +179,7 @@ class DerivativeEstimator:
         # (a full window is the whole history: the same product without a slice; ndarray.dot
         # is the same BLAS gemm as @ on these 2-D float64 arrays, without matmul's ufunc
         # dispatch: a third of the cost)
-        est = w.dot(history if k == window else history[-k:])
-        return est[0], est[1]
+        return w.dot(history if k == window else history[-k:])
 
 
 class MeasurementFilter:

@@ -295,13 +295,13 @@ class FeatureHistory:
     def _add(self, m: Measurement) -> None:
         """The sample's row (built as a list, written in one assignment). Real-time path."""
         self._t = m.t
-        qd, qdd = self.estimator.update(m.t, m.q)
+        qd, qdd = self.estimator.estimate(m.t, m.q).tolist()
         rows, nan = self._rows, math.nan
         rows[:-1] = rows[1:]
         pressures = None if m.pressures is None else np.asarray(m.pressures, float).tolist()
         row: list[float] = []
         for j, (q, rate, accel) in enumerate(
-            zip(np.asarray(m.q, dtype=float).tolist(), qd.tolist(), qdd.tolist(), strict=True)
+            zip(np.asarray(m.q, dtype=float).tolist(), qd, qdd, strict=True)
         ):
             row += (q, rate, accel, nan, *(pressures[j] if pressures is not None else (nan, nan)))
         row.append(nan if m.supply_pressure is None else m.supply_pressure)

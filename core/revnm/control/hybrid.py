@@ -340,6 +340,10 @@ class HybridController(DeadZoneCompensatedPD):
         self._all_lo, self._all_hi = np.concatenate(self._h_lo), np.concatenate(self._h_hi)
         self._all_rej_lo = np.concatenate(self._h_rej_lo)
         self._all_rej_hi = np.concatenate(self._h_rej_hi)
+        # and twice over, for the measured and the reference history side by side
+        self._pair_lo, self._pair_hi = np.tile(self._all_lo, 2), np.tile(self._all_hi, 2)
+        self._pair_rej_lo = np.tile(self._all_rej_lo, 2)
+        self._pair_rej_hi = np.tile(self._all_rej_hi, 2)
         n = len(self.joints)
         self._t_estimator = DerivativeEstimator(2 * n, period=period, window=lim.t_window)
         self.reset()
@@ -450,7 +454,8 @@ class HybridController(DeadZoneCompensatedPD):
         bounds concatenated); only inputs that fail the check are looked at per joint, in
         joint order, for the reason."""
         h, splits = history.gather_all()
-        if ((h >= self._all_rej_lo) & (h <= self._all_rej_hi)).all():  # NaN fails
+        inside = (h >= self._all_rej_lo) & (h <= self._all_rej_hi)  # NaN fails
+        if np.count_nonzero(inside) == inside.size:
             clipped = np.minimum(np.maximum(h, self._all_lo), self._all_hi)  # = clip
             return [clipped[a:b] for a, b in splits], None
         hs: list[FloatArray] = []
@@ -485,14 +490,13 @@ class HybridController(DeadZoneCompensatedPD):
             return None, f"model error: {type(exc).__name__}: {exc}"
         if mark is not None:
             mark("model")
-        return self._state(history, t, s)
+        return self._state(history, np.asarray(t).tolist(), np.asarray(s).tolist())
 
     def _state(
-        self, history: FeatureHistory, t: FloatArray, s: FloatArray
+        self, history: FeatureHistory, t_rows: list[list[float]], s_values: list[float]
     ) -> tuple[Any, str | None]:
-        """:meth:`_predict` from the model's T (J, 3) and S (J,) for ``history``. Real-time
-        path (floats)."""
-        t_rows, s_values = np.asarray(t).tolist(), np.asarray(s).tolist()
+        """:meth:`_predict` from the model's T (J, 3) and S (J,) for ``history`` (as
+        floats). Real-time path."""
         isfinite = math.isfinite
         if not (all(isfinite(x) for row in t_rows for x in row) and all(map(isfinite, s_values))):
             return None, "model output not finite"
@@ -513,9 +517,8 @@ class HybridController(DeadZoneCompensatedPD):
         pair = getattr(self.model, "terms_pair", None) if on_reference else None
         if pair is None:
             return (*self._predict(self.history), None)
-        hs, fault = self._model_inputs(self.history)
-        hs_ref, ref_fault = (None, fault) if fault else self._model_inputs(self.ref_history)
-        if ref_fault is not None:  # the inputs' fault, in _predict's order
+        hs, hs_ref = self._pair_inputs()
+        if hs_ref is None:  # an input's fault: found and named as _predict finds it
             return (*self._predict(self.history), None)
         mark = self.stage_timer
         if mark is not None:
@@ -526,8 +529,24 @@ class HybridController(DeadZoneCompensatedPD):
             return None, f"model error: {type(exc).__name__}: {exc}", None
         if mark is not None:
             mark("model")
-        state = self._state(self.history, t_pair[0], s_pair[0])
-        return (*state, self._state(self.ref_history, t_pair[1], s_pair[1]))
+        (t, t_ref), (s, s_ref) = np.asarray(t_pair).tolist(), np.asarray(s_pair).tolist()
+        return (*self._state(self.history, t, s), self._state(self.ref_history, t_ref, s_ref))
+
+    def _pair_inputs(self) -> tuple[list[FloatArray], list[FloatArray] | None]:
+        """:meth:`_model_inputs` of the measured and the reference history, both checked and
+        clipped in one pass (their h side by side); (_, None) when an input is unusable.
+        Real-time path."""
+        h, splits = self.history.gather_all()
+        both = np.concatenate((h, self.ref_history.gather_all()[0]))
+        inside = (both >= self._pair_rej_lo) & (both <= self._pair_rej_hi)  # NaN fails
+        if np.count_nonzero(inside) != inside.size:
+            return [], None
+        clipped = np.minimum(np.maximum(both, self._pair_lo), self._pair_hi)  # = clip
+        width = h.size
+        return (
+            [clipped[a:b] for a, b in splits],
+            [clipped[width + a : width + b] for a, b in splits],
+        )
 
     def _inversion(self, ref: Reference, m: Measurement) -> tuple[list[float], str | None]:
         """u_inv per joint (valve units) and None, or zeros and the fault's reason.
@@ -581,9 +600,8 @@ class HybridController(DeadZoneCompensatedPD):
         rate, accel = [a / step for a in d1], [a / step for a in d2]
         t1 = [a - b for a, b in zip(rate, x2, strict=True)]
         t2 = [a - b for a, b in zip(accel, x3, strict=True)]
-        d_first, d_second = self._t_estimator.update(m.t, t1 + t2)
+        d_first, d_second = self._t_estimator.estimate(m.t, t1 + t2).tolist()
         w = lim.derivative_weight
-        d_first, d_second = d_first.tolist(), d_second.tolist()
         t1_dot = [w * a for a in d_first[:n]]
         t1_ddot = [w * a for a in d_second[:n]]
         t2_dot = [w * a for a in d_first[n:]]
