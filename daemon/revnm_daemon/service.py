@@ -39,6 +39,7 @@ from revnm.control import (
     Reset,
     SupervisorError,
 )
+from revnm.control.loop import RECORD_FIELDS, joint_floats
 from revnm.control.supervisor import State, Transition
 from revnm.machine import MachineDescription
 from revnm.protocol import ControllerLink, LocalProtocolError, Mode
@@ -106,6 +107,7 @@ class DaemonService(asyncio.DatagramProtocol):
         self._stopped = asyncio.Event()
         self._columns: tuple[str, ...] = ()
         self._column_set: frozenset[str] = frozenset()
+        self._plan: tuple[tuple[str, ...], Any] | None = None  # _row_plan's, per column list
         self._last_pet = 0.0
         self._pet_every = (self.notifier.watchdog_interval or 0.0) / 4
         self._reported_error: object | None = None
@@ -452,33 +454,68 @@ class DaemonService(asyncio.DatagramProtocol):
         # the state as received: everything that crosses the wire, for training (issue 5)
         base = ["t_recv", "epoch", "seq", "status", "armed", "tick_us", "pump_p", "pump_disp"]
         base += [f"{side}.{j}" for j in self.joints for side in ("p_cap", "p_rod")]
-        rec = ["t", "state", "mode", "tau", "clock_rate", "start_phase", "start_time"]
-        rec += ["limits", "issues", "transitions"]
+        joints = [f"{name}.{j}" for name in self._per_joint_names() for j in self.joints]
+        return (*base, *RECORD_FIELDS, *joints, "p_ref.x", "p_ref.y")
+
+    def _per_joint_names(self) -> list[str]:
+        """The names of the per-joint columns (``<name>.<joint>``), in column order."""
         per_joint = ["q", "qd", "u_applied", "q_ref", "qd_ref", "u_requested", "u"]
         per_joint += list(self.control.controller.component_names)
         per_joint += list(getattr(self.control.controller, "observation_names", ()))
-        joints = [f"{name}.{j}" for name in per_joint for j in self.joints]
-        return (*base, *rec, *joints, "p_ref.x", "p_ref.y")
+        return per_joint
 
     def _telemetry_row(self, item: tuple[Any, StateAccepted, float, float]) -> list[object]:
         """The CSV row of one tick: runs in the telemetry thread, off the tick (the tick
-        hands over its result, which nothing changes afterwards)."""
+        hands over its result, which nothing changes afterwards).
+
+        The values of :meth:`TickResult.record` and the state's, put straight at their
+        columns' places (no record dict: the thread holds the GIL for less while a tick may
+        be waiting for it); a name the column list did not foresee is counted, never
+        dropped silently."""
         tick, accepted, now, tick_us = item
-        rec = tick.record(self.joints)
-        rec["t_recv"] = now
-        rec["epoch"] = accepted.state.epoch
+        at, pressure_at, joint_at = self._row_plan()
+        row: list[object] = [None] * len(self._columns)
         state = accepted.state
-        rec["seq"] = state.seq
-        rec["status"] = int(state.status)
-        rec["armed"] = int(accepted.armed)
+        row[at["t_recv"]], row[at["epoch"]], row[at["seq"]] = now, state.epoch, state.seq
+        row[at["status"]], row[at["armed"]] = int(state.status), int(accepted.armed)
+        row[at["tick_us"]] = round(tick_us, 1)
+        unknown = False
         if state.pump is not None:
-            rec["pump_p"], rec["pump_disp"] = state.pump.p, state.pump.disp
+            row[at["pump_p"]], row[at["pump_disp"]] = state.pump.p, state.pump.disp
         if state.p is not None:
             for j, pressures in state.p.items():
-                rec[f"p_cap.{j}"], rec[f"p_rod.{j}"] = pressures.cap, pressures.rod
-        rec["tick_us"] = round(tick_us, 1)
-        if (
-            not rec.keys() <= self._column_set
-        ):  # a component the column list did not foresee: count, never drop silently
+                i = pressure_at.get(j)
+                if i is None:
+                    unknown = True
+                else:
+                    row[i], row[i + 1] = pressures.cap, pressures.rod
+        first = at["t"]
+        row[first : first + len(RECORD_FIELDS)] = tick.fields(self.joints)
+        n = len(self.joints)
+        for name, values in tick.joint_values():
+            floats = joint_floats(values, n)
+            i = joint_at.get(name)
+            if i is None:
+                unknown = True
+            else:
+                row[i : i + n] = floats
+        ref = tick.reference
+        if ref is not None and ref.p is not None:
+            row[at["p_ref.x"]], row[at["p_ref.y"]] = (float(v) for v in ref.p)
+        if unknown:
             self.counters["telemetry_unknown_columns"] += 1
-        return [rec.get(c) for c in self._columns]
+        return row
+
+    def _row_plan(self) -> tuple[dict[str, int], dict[str, int], dict[str, int]]:
+        """Where :meth:`_telemetry_row` puts things in the columns: (column -> index, joint ->
+        index of its p_cap (p_rod follows), per-joint name -> index of its first joint's
+        column), made once per column list."""
+        plan = self._plan
+        if plan is None or plan[0] is not self._columns:
+            columns = self._columns
+            at = {c: i for i, c in enumerate(columns)}
+            first = self.joints[0]
+            pressure_at = {j: at[f"p_cap.{j}"] for j in self.joints}
+            joint_at = {name: at[f"{name}.{first}"] for name in self._per_joint_names()}
+            plan = self._plan = (columns, (at, pressure_at, joint_at))
+        return plan[1]

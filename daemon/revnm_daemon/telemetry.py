@@ -99,7 +99,7 @@ class TelemetryWriter:
                     row = item if make is None else make(item)
                     if len(row) != len(self.columns):
                         raise ValueError(f"{len(row)} values for {len(self.columns)} columns")
-                    self._file.write((",".join(map(_cell, row)) + "\n").encode())
+                    self._file.write(_line(row))
                     self.written += 1
                 except Exception as exc:  # the writer must outlive any row
                     # disk full, removed, a row that does not fit: keep controlling, count it
@@ -107,6 +107,13 @@ class TelemetryWriter:
                     self.dropped += 1
         finally:
             self._file.close()
+
+
+def _line(row: Sequence[object]) -> bytes:
+    """One CSV line: the cells of :func:`_cell`, a finite float's repr without the call (most
+    cells are finite floats)."""
+    cells = [repr(v) if type(v) is float and v - v == 0.0 else _cell(v) for v in row]
+    return (",".join(cells) + "\n").encode()
 
 
 def _cell(value: object) -> str:

@@ -77,14 +77,22 @@ class LimitedCommand:
         """Active limits as ``"<limit>:<joint>"`` (``invalid``, ``soft``, ``saturation``,
         ``rate``)."""
         out = []
-        for i, name in enumerate(joints):
-            if self.invalid[i]:
+        flags = zip(
+            joints,
+            self.invalid.tolist(),
+            self.soft_scale.tolist(),
+            self.saturated.tolist(),
+            self.rate_limited.tolist(),
+            strict=True,
+        )
+        for name, invalid, soft_scale, saturated, rate_limited in flags:
+            if invalid:
                 out.append(f"invalid:{name}")
-            if self.soft_scale[i] < 1.0:
+            if soft_scale < 1.0:
                 out.append(f"soft:{name}")
-            if self.saturated[i]:
+            if saturated:
                 out.append(f"saturation:{name}")
-            if self.rate_limited[i]:
+            if rate_limited:
                 out.append(f"rate:{name}")
         return tuple(out)
 

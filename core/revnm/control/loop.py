@@ -41,6 +41,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -86,7 +87,14 @@ from revnm.machine import MachineDescription
 from revnm.protocol.events import LinkLost, LinkResumed, StateAccepted, StreamStarted
 from revnm.protocol.messages import Mode, StatusBits
 
-__all__ = ["ControlLoop", "LoopSettings", "StageTimer", "TickResult"]
+__all__ = [
+    "RECORD_FIELDS",
+    "ControlLoop",
+    "LoopSettings",
+    "StageTimer",
+    "TickResult",
+    "joint_floats",
+]
 
 FloatArray = np.ndarray
 StageTimer = Callable[[str], None]
@@ -129,23 +137,39 @@ class TickResult:
         """A flat record (str -> float or str) for the telemetry file. Not real-time: the
         daemon calls it in its telemetry thread, which is why nothing a TickResult refers to
         (arrays included) is changed after the tick that made it."""
-        m = self.measurement
-        rec: dict[str, float | str] = {
-            "t": m.t,
-            "state": str(self.state),
-            "mode": str(self.mode),
-            "tau": self.tau,
-            "clock_rate": self.clock_rate,
-            "start_phase": "" if self.start is None else str(self.start.phase),
-            "start_time": 0.0 if self.start is None else self.start.time_in_phase,
-            "limits": "" if self.limited is None else ",".join(self.limited.active(joints)),
-            "issues": "; ".join(self.issues),
-            "transitions": "; ".join(
+        rec: dict[str, float | str] = dict(zip(RECORD_FIELDS, self.fields(joints), strict=True))
+        joints = tuple(joints)
+        for name, values in self.joint_values():
+            keys = _keys(name, joints)
+            rec.update(zip(keys, joint_floats(values, len(keys)), strict=True))
+        if self.reference is not None and self.reference.p is not None:
+            rec["p_ref.x"], rec["p_ref.y"] = (float(v) for v in self.reference.p)
+        return rec
+
+    def fields(self, joints: tuple[str, ...]) -> tuple[float | str, ...]:
+        """The values of :data:`RECORD_FIELDS`, in that order (:meth:`record`)."""
+        m, start = self.measurement, self.start
+        return (
+            m.t,
+            str(self.state),
+            str(self.mode),
+            self.tau,
+            self.clock_rate,
+            "" if start is None else str(start.phase),
+            0.0 if start is None else start.time_in_phase,
+            "" if self.limited is None else ",".join(self.limited.active(joints)),
+            "; ".join(self.issues),
+            "; ".join(
                 f"{tr.previous}->{tr.state}: {tr.reason}" for tr in self.transitions if tr.changed
             ),
-        }
-        joints = tuple(joints)
-        per_joint = [("q", m.q), ("qd", m.qd), ("u_applied", m.u_applied)]
+        )
+
+    def joint_values(self) -> list[tuple[str, Any]]:
+        """(name, per-joint values) of everything per joint :meth:`record` carries (keys
+        ``<name>.<joint>``), in its order: the measurement, the reference, the controller's
+        request, components and observations, the limited command."""
+        m = self.measurement
+        per_joint: list[tuple[str, Any]] = [("q", m.q), ("qd", m.qd), ("u_applied", m.u_applied)]
         if self.reference is not None:
             per_joint += [("q_ref", self.reference.q), ("qd_ref", self.reference.qd)]
         if self.output is not None:
@@ -154,14 +178,26 @@ class TickResult:
             per_joint += self.output.observations.items()
         if self.limited is not None:
             per_joint.append(("u", self.limited.u))
-        for name, values in per_joint:
-            # float() of each: the values of numpy arrays of any float type, as Python floats
-            keys = _keys(name, joints)
-            for k, v in zip(keys, np.asarray(values).tolist()[: len(keys)], strict=True):
-                rec[k] = float(v)
-        if self.reference is not None and self.reference.p is not None:
-            rec["p_ref.x"], rec["p_ref.y"] = (float(v) for v in self.reference.p)
-        return rec
+        return per_joint
+
+
+RECORD_FIELDS = (
+    "t", "state", "mode", "tau", "clock_rate", "start_phase", "start_time",
+    "limits", "issues", "transitions",
+)  # fmt: skip
+"""The keys of :meth:`TickResult.record` that are not per joint (:meth:`TickResult.fields`)."""
+
+
+def joint_floats(values: Any, n: int) -> list[float]:
+    """The first ``n`` of per-joint ``values`` as Python floats (the values of numpy arrays
+    of any float type); fewer than ``n`` raise ValueError."""
+    array = np.asarray(values)
+    out = array.tolist()[:n]
+    if array.dtype != np.float64:  # (float64's tolist gives Python floats already)
+        out = [float(v) for v in out]
+    if len(out) != n:
+        raise ValueError(f"{len(out)} values for {n} joints")
+    return out
 
 
 _KEY_CACHE: dict[tuple[str, tuple[str, ...]], tuple[str, ...]] = {}
