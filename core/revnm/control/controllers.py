@@ -41,6 +41,7 @@ import numpy as np
 
 from revnm.config import ConfigError, Section
 from revnm.control._config import per_joint_pairs, per_joint_values
+from revnm.control._floats import floats as _floats
 from revnm.control.damping import (
     ErrorIntegrator,
     PressureFeedback,
@@ -302,13 +303,6 @@ class PDController:
             return u
         parts["damping"] = d = self.damping.update(m.pressures, dt)
         return [a + b for a, b in zip(u, d.tolist(), strict=True)]
-
-
-def _floats(values: FloatArray) -> list[float]:
-    """(n,) values as Python floats (an ndarray's ``tolist``, the fast case). Real-time path."""
-    if type(values) is np.ndarray and values.dtype == np.float64:
-        return values.tolist()
-    return np.asarray(values, dtype=float).tolist()
 
 
 def smooth_dead_zone_inverse(

@@ -80,12 +80,12 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from revnm.control._floats import floats as _floats
 from revnm.control.controllers import (
     ControlOutput,
     DeadZoneCompensatedPD,
     DeadZoneParams,
     PDGains,
-    _floats,
 )
 from revnm.control.damping import ErrorIntegrator, PressureFeedback, ResidualObserver
 from revnm.control.estimation import DerivativeEstimator, Measurement

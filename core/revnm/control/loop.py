@@ -47,6 +47,7 @@ import numpy as np
 
 from revnm.commissioning import Commissioning
 from revnm.config import Section
+from revnm.control._floats import floats
 from revnm.control.checks import CheckLimits, SensorChecker
 from revnm.control.clock import PauseReason, TrajectoryClock
 from revnm.control.controllers import (
@@ -420,7 +421,9 @@ class ControlLoop:
         if not was_running:
             self._enter_running(m)
         assert self.plan is not None  # made on entering RUNNING
-        lead = self._q_ref(self.clock.tau) - m.q  # where the reference stands now
+        # where the reference stands now (floats: what start logic and monitor compare)
+        q_ref = floats(self._q_ref(self.clock.tau))
+        lead = [a - b for a, b in zip(q_ref, floats(m.q), strict=True)]
         start = self.start_logic.update(m.t, m.u_applied, m.qd, lead)
         stopped = (
             StartTimeout(start.time_in_phase)
@@ -444,7 +447,7 @@ class ControlLoop:
         if output.fault is not None:
             transitions.append(sup.handle(ModelFault(output.fault)))
         limited = self.limiter.apply(output.u, m.q, dt)
-        if limited.invalid.any():
+        if np.count_nonzero(limited.invalid):  # (ndarray.any: a Python-level wrapper)
             transitions.append(sup.handle(ModelFault("controller output not finite")))
         if tau >= self._duration():
             transitions.append(sup.handle(TaskFinished()))

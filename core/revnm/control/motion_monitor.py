@@ -46,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from revnm.config import Section
+from revnm.control._floats import floats
 from revnm.control.start_logic import StartPhase, StartStatus
 from revnm.control.supervisor import MotionFault
 
@@ -125,8 +126,8 @@ class MotionMonitor:
         (per joint in Python floats: the same comparisons and differences as on arrays)."""
         lim = self.limits
         following = start.phase is StartPhase.FOLLOWING
-        error = [abs(x) for x in np.asarray(lead, dtype=float).tolist()]
-        u_abs = [abs(x) for x in np.asarray(u_applied, dtype=float).tolist()]
+        error = [abs(x) for x in floats(lead)]
+        u_abs = [abs(x) for x in floats(u_applied)]
         waiting = (
             np.asarray(start.waiting, dtype=bool).tolist() if following else [False] * len(error)
         )

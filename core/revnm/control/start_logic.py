@@ -62,6 +62,7 @@ from enum import StrEnum
 import numpy as np
 
 from revnm.config import Section
+from revnm.control._floats import floats
 
 __all__ = ["StartConfig", "StartLogic", "StartPhase", "StartStatus"]
 
@@ -178,8 +179,7 @@ class StartLogic:
         # per joint in Python floats: the array formulas (u > high) | (u < low) and
         # direction * sign(u) * qd > rate_threshold, without a numpy call per operation
         commanded, waiting = [], []
-        u_list = np.asarray(u_applied, dtype=float).tolist()
-        qd_list = np.asarray(qd, dtype=float).tolist()
+        u_list, qd_list = floats(u_applied), floats(qd)
         for ui, rate, (low, high, direction) in zip(u_list, qd_list, self._joints, strict=True):
             on = ui > high or ui < low
             sign = 1.0 if ui > 0.0 else -1.0 if ui < 0.0 else ui  # np.sign (0 and NaN kept)
@@ -214,9 +214,7 @@ class StartLogic:
             self._phase, self._quiet_since = phase, None
         if phase is StartPhase.STARTING:
             led = lead is not None and all(
-                abs(x) < cfg.max_lead
-                for x, w in zip(np.asarray(lead, dtype=float).tolist(), waiting, strict=True)
-                if w
+                abs(x) < cfg.max_lead for x, w in zip(floats(lead), waiting, strict=True) if w
             )
             cap = 1.0 if led else cfg.creep_rate
         else:
