@@ -16,7 +16,8 @@ with the stage timer, e.g. ``git archive COMMIT | tar -x -C DIR``), alternating,
 before and after of a change share one run.
 
 Usage: .venv/bin/python tools/bench_tick.py [--ticks 2000] [--warmup 300]
-       [--controllers pd_compensated hybrid] [--baseline DIR] [--repeats 2]
+       [--controllers pd_compensated hybrid (any tuned file: hybrid_damped ...)]
+       [--baseline DIR] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ from revnm_daemon.config import EXAMPLE_CONFIG, OPTIONS, build_config, resolve
 from revnm_daemon.telemetry import TelemetryWriter
 
 ROOT = Path(__file__).resolve().parents[1]
-CONTROLLERS = ("pd_compensated", "hybrid")
+CONTROLLERS = ("pd_compensated", "hybrid")  # the default; any tuned file's name is accepted
+TUNED = EXAMPLE_CONFIG.parent / "tuned"
 PACKAGES = ("core", "daemon", "hil", "tools")
 
 
@@ -68,7 +70,7 @@ def _service(folder: Path, controller: str, duration: float, telemetry: bool) ->
     service_module.time = cpu
     config = yaml.safe_load(EXAMPLE_CONFIG.read_text())
     config["control"]["task"]["laps"] = int(duration / 10.0) + 3
-    tuned = yaml.safe_load((EXAMPLE_CONFIG.parent / "tuned" / f"{controller}.yaml").read_text())
+    tuned = yaml.safe_load((TUNED / f"{controller}.yaml").read_text())
     config["control"]["controller"] = tuned["controller"]
     config["watchdog"] = 1e6
     config["tick_budget"] = 0.05  # CPU time: the overrun monitor never trips here
@@ -172,7 +174,8 @@ def main() -> int:
     )
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--warmup", type=int, default=300)
-    parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=CONTROLLERS)
+    tuned = sorted(p.stem for p in TUNED.glob("*.yaml"))
+    parser.add_argument("--controllers", nargs="+", choices=tuned, default=CONTROLLERS)
     parser.add_argument("--telemetry", nargs="+", choices=("on", "off"), default=("on",))
     parser.add_argument("--baseline", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=1, help="alternations per configuration")

@@ -139,6 +139,11 @@ class PressureFeedback:
         self.area_ratio = _checked("area_ratio", area_ratio)
         self.period = _period(period)
         self._plain = self.cutoff <= 0.0
+        # update's per-joint constants as Python floats (the same arithmetic as on arrays)
+        self._plain_flags = np.broadcast_to(self._plain, self.gain.shape).tolist()
+        self._ratio = np.broadcast_to(self.area_ratio, self.gain.shape).tolist()
+        self._negative_gain = (-self.gain).tolist()
+        self._coefficients: dict[float, list[float]] = {}  # dt -> high_pass_coefficient
         self.reset()
 
     @property
@@ -148,8 +153,8 @@ class PressureFeedback:
     def reset(self) -> None:
         """Forget the filters (before a run, after a lost stretch)."""
         n = self.gain.size
-        self._last_p = np.full(n, np.nan)  # previous load pressure, Pa
-        self._y = np.zeros(n)  # high-passed load pressure, Pa
+        self._last_p = [math.nan] * n  # previous load pressure, Pa
+        self._y = [0.0] * n  # high-passed load pressure, Pa
 
     def load_pressure(self, pressures: FloatArray | None) -> FloatArray:
         """p_L = p_cap - (A_rod / A_cap) p_rod per joint (Pa; NaN without both pressures)."""
@@ -161,19 +166,42 @@ class PressureFeedback:
     def update(self, pressures: FloatArray | None, dt: float) -> FloatArray:
         """The feedback command (n,) for this tick's [cap, rod] pressures (Pa, (n, 2) or None)
         ``dt`` s after the previous tick. Real-time path."""
-        p = self.load_pressure(pressures)
+        n = self.gain.size
+        if pressures is None:
+            p = [math.nan] * n
+        else:  # load_pressure per joint
+            sides = np.asarray(pressures, dtype=float).tolist()
+            p = [cap - r * rod for (cap, rod), r in zip(sides, self._ratio, strict=True)]
         if not (0.0 < dt <= MAX_GAP_PERIODS * self.period):
-            self._last_p[:] = np.nan
-        a = high_pass_coefficient(dt if dt > 0.0 else self.period, self.cutoff)
-        fresh = ~np.isfinite(self._last_p)
-        y = a * (self._y + p - self._last_p)
-        y = np.where(fresh, 0.0, y)  # the first sample of a joint: no change yet
-        y = np.where(self._plain, p, y)
-        missing = ~np.isfinite(p)
-        y[missing] = 0.0
+            self._last_p = [math.nan] * n
+        a = self._coefficient(dt if dt > 0.0 else self.period)
+        y = []
+        isfinite = math.isfinite
+        for ai, pi, previous, last, plain in zip(
+            a, p, self._y, self._last_p, self._plain_flags, strict=True
+        ):
+            if not isfinite(pi):  # no pressure for the joint: no feedback
+                y.append(0.0)
+            elif plain:
+                y.append(pi)
+            elif not isfinite(last):  # the first sample of a joint: no change yet
+                y.append(0.0)
+            else:
+                y.append(ai * (previous + pi - last))
         self._y = y
         self._last_p = p
-        return -self.gain * y / P_REF
+        return np.array([g * yi / P_REF for g, yi in zip(self._negative_gain, y, strict=True)])
+
+    def _coefficient(self, dt: float) -> list[float]:
+        """:func:`high_pass_coefficient` per joint for ``dt`` (kept for the few dt values a
+        stream has: the tick's dt repeats, numpy's exp costs microseconds)."""
+        a = self._coefficients.get(dt)
+        if a is None:
+            if len(self._coefficients) >= 64:
+                self._coefficients.clear()
+            a = high_pass_coefficient(dt, self.cutoff)
+            a = self._coefficients[dt] = np.broadcast_to(a, self.gain.shape).tolist()
+        return a
 
 
 class ResidualObserver:

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from revnm.control._floats import floats
 from revnm.control.estimation import DerivativeEstimator, Measurement, uniform_weights
 
 __all__ = [
@@ -300,9 +301,7 @@ class FeatureHistory:
         rows[:-1] = rows[1:]
         pressures = None if m.pressures is None else np.asarray(m.pressures, float).tolist()
         row: list[float] = []
-        for j, (q, rate, accel) in enumerate(
-            zip(np.asarray(m.q, dtype=float).tolist(), qd, qdd, strict=True)
-        ):
+        for j, (q, rate, accel) in enumerate(zip(floats(m.q), qd, qdd, strict=True)):
             row += (q, rate, accel, nan, *(pressures[j] if pressures is not None else (nan, nan)))
         row.append(nan if m.supply_pressure is None else m.supply_pressure)
         row.append(nan if m.displacement is None else m.displacement)

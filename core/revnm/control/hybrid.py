@@ -558,15 +558,17 @@ class HybridController(DeadZoneCompensatedPD):
             self.stage_timer("controller")
         self.history.push(m)
         on_reference = lim.h_source == "reference"
+        # the reference per joint as floats: q, qd, qdd, qddd
+        rq, rqd, rqdd, rqddd = _floats(ref.q), _floats(ref.qd), _floats(ref.qdd), _floats(ref.qddd)
         if on_reference and lim.preview > 0.0:
-            ref = _ahead(ref, lim.preview)
+            rq, rqd, rqdd = _ahead(rq, rqd, rqdd, rqddd, lim.preview)
         if on_reference:  # the model along the reference: x1 = q_ref, the rest as measured
             self.ref_history.push(
                 Measurement(
                     t=m.t,
-                    q=ref.q,
-                    qd=ref.qd,
-                    qdd=ref.qdd,
+                    q=rq,
+                    qd=rqd,
+                    qdd=rqdd,
                     u_applied=self._u_inv,
                     pressures=m.pressures,
                     supply_pressure=m.supply_pressure,
@@ -587,7 +589,6 @@ class HybridController(DeadZoneCompensatedPD):
         else:
             period = self.model_period
             self._predicted_q = [a + b * period for a, b in zip(q, state[4], strict=True)]
-        rq = _floats(ref.q)
         if on_reference:
             used, fault = self._predict(self.ref_history) if on_ref is None else on_ref
             if fault is not None:
@@ -605,7 +606,6 @@ class HybridController(DeadZoneCompensatedPD):
         t1_dot = [w * a for a in d_first[:n]]
         t1_ddot = [w * a for a in d_second[:n]]
         t2_dot = [w * a for a in d_first[n:]]
-        rqd, rqdd, rqddd = _floats(ref.qd), _floats(ref.qdd), _floats(ref.qddd)
         u = []
         for i, (r1, r2, r3) in enumerate(self._r):
             z1 = x1[i] - rq[i]  # eq 16
@@ -628,8 +628,17 @@ class HybridController(DeadZoneCompensatedPD):
         return [share * x for x in u], None
 
 
-def _ahead(ref: Reference, dt: float) -> Reference:
-    """The reference `dt` s later, by a third-order Taylor step (jerk held). Real-time path."""
-    q = ref.q + dt * (ref.qd + dt / 2 * (ref.qdd + dt / 3 * ref.qddd))
-    qd = ref.qd + dt * (ref.qdd + dt / 2 * ref.qddd)
-    return Reference(q, qd, ref.qdd + dt * ref.qddd, ref.qddd, ref.p, ref.pd)
+def _ahead(
+    q: list[float], qd: list[float], qdd: list[float], qddd: list[float], dt: float
+) -> tuple[list[float], list[float], list[float]]:
+    """The reference's q, qd, qdd `dt` s later, by a third-order Taylor step (jerk held; per
+    joint in floats, the array formulas' operations in their order). Real-time path."""
+    half, third = dt / 2, dt / 3
+    return (
+        [
+            a + dt * (b + half * (c + third * d))
+            for a, b, c, d in zip(q, qd, qdd, qddd, strict=True)
+        ],
+        [b + dt * (c + half * d) for b, c, d in zip(qd, qdd, qddd, strict=True)],
+        [c + dt * d for c, d in zip(qdd, qddd, strict=True)],
+    )
