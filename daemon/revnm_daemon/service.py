@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import structlog
 
 from revnm.control import (
@@ -346,7 +347,7 @@ class DaemonService(asyncio.DatagramProtocol):
     def _model_events(self, output: Any) -> None:
         """Count faulted model ticks, log the controller's notes (once per occurrence)."""
         flags = output.observations.get("model_fault")
-        if flags is not None and flags.any():
+        if flags is not None and np.count_nonzero(flags):  # (every hybrid tick: not .any())
             self.counters["model_fault_ticks"] += 1
         for note in output.notes:
             self.counters["model_notes"] += 1
