@@ -2,7 +2,10 @@
 (never torch). Graph layout and metadata keys: :mod:`revnm_tools.export`.
 
 * :func:`load_model` reads, validates against the machine description, builds a
-  single-threaded session tuned for one sample per call and warms it up. It refuses a file
+  single-threaded session tuned for one sample per call, a second one of the graph cut down
+  to T and S (what the hybrid's tick asks for; the full graph would run the inverse and
+  forward branches too: :mod:`revnm_daemon.graph_cut`, checked bit for bit against the full
+  graph at load), and warms them up. It refuses a file
   that is unreadable, not ONNX, lacks a metadata key, is for another machine (digest), has
   other joints or another format version, with a :class:`ModelError` naming file and reason.
 * :class:`RevnmModel` evaluates one sample in physical units: float64 numpy in and out, float32
@@ -32,6 +35,7 @@ import onnxruntime as ort
 
 from revnm.machine import MachineDescription
 from revnm.model_format import META_PREFIX, MODEL_FORMAT_VERSION, REQUIRED_METADATA
+from revnm_daemon.graph_cut import cut_model
 
 WARMUP_RUNS = 50
 
@@ -80,9 +84,19 @@ class RevnmModel:
     for keep their last values and cost only their compute.
     """
 
-    def __init__(self, path: Path, session: ort.InferenceSession, meta: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        path: Path,
+        session: ort.InferenceSession,
+        meta: dict[str, Any],
+        terms_session: ort.InferenceSession | None = None,
+    ) -> None:
         self.path = path
         self.session = session
+        # T and S (terms_all, terms_pair: the hybrid's tick) from the graph cut down to them
+        # when there is one (_terms_session): the full graph computes the inverse and the
+        # forward outputs on every run too, bound or not
+        self.terms_session = terms_session if terms_session is not None else session
         self.meta = meta
         self.file_sha256 = ""  #: of the file's bytes (set by load_model): tells deploys apart
         self.joints: tuple[str, ...] = tuple(meta["joints"])
@@ -107,7 +121,9 @@ class RevnmModel:
         self._forward = {
             j: self._binding([(f"{j}.forward", self._j[j].forward)]) for j in self.joints
         }
-        self._terms = self._binding([o for j in self.joints for o in self._inverse_outputs(j)[1:]])
+        self._terms = self._binding(
+            [o for j in self.joints for o in self._inverse_outputs(j)[1:]], self.terms_session
+        )
         self._t_all = np.zeros((len(self.joints), 3))
         self._s_all = np.zeros(len(self.joints))
         # two state sets in one run (batch 2): the hybrid's measured and reference histories
@@ -119,11 +135,13 @@ class RevnmModel:
         self._pair_s_buffer = np.zeros((n, 2, 1), np.float32)
         self._pair_t = list(self._pair_t_buffer)
         self._pair_s = list(self._pair_s_buffer)
-        self._pair = self.session.io_binding()
+        self._pair = self.terms_session.io_binding()
+        pair_inputs = {i.name for i in self.terms_session.get_inputs()}
         for i, j in enumerate(self.joints):
             self._pair.bind_ortvalue_input(f"{j}.h", self._value(self._pair_h[i]))
-            self._pair.bind_ortvalue_input(f"{j}.dx", self._value(np.zeros((2, 3), np.float32)))
-            self._pair.bind_ortvalue_input(f"{j}.xu", self._value(np.zeros((2, 3), np.float32)))
+            for name in (f"{j}.dx", f"{j}.xu"):  # (the full graph needs every input bound)
+                if name in pair_inputs:
+                    self._pair.bind_ortvalue_input(name, self._value(np.zeros((2, 3), np.float32)))
             self._pair.bind_ortvalue_output(f"{j}.T", self._value(self._pair_t[i]))
             self._pair.bind_ortvalue_output(f"{j}.S", self._value(self._pair_s[i]))
         self._pair_t_all = np.zeros((2, n, 3))
@@ -138,12 +156,16 @@ class RevnmModel:
         self._values.append(value)
         return value
 
-    def _binding(self, outputs: list[tuple[str, np.ndarray]]) -> ort.IOBinding:
-        binding = self.session.io_binding()
+    def _binding(
+        self, outputs: list[tuple[str, np.ndarray]], session: ort.InferenceSession | None = None
+    ) -> ort.IOBinding:
+        session = self.session if session is None else session
+        binding = session.io_binding()
+        inputs = {i.name for i in session.get_inputs()}
         for j, jt in self._j.items():
-            binding.bind_ortvalue_input(f"{j}.h", self._value(jt.h))
-            binding.bind_ortvalue_input(f"{j}.dx", self._value(jt.dx))
-            binding.bind_ortvalue_input(f"{j}.xu", self._value(jt.xu))
+            for name, array in ((f"{j}.h", jt.h), (f"{j}.dx", jt.dx), (f"{j}.xu", jt.xu)):
+                if name in inputs:
+                    binding.bind_ortvalue_input(name, self._value(array))
         for name, array in outputs:
             binding.bind_ortvalue_output(name, self._value(array))
         return binding
@@ -187,7 +209,7 @@ class RevnmModel:
         :class:`revnm.control.hybrid.RevnmTerms`). The arrays are reused by the next call."""
         for i, (j, jt) in enumerate(self._j.items()):
             jt.h[0] = h[j] if isinstance(h, dict) else h[i]
-        self.session.run_with_iobinding(self._terms)
+        self.terms_session.run_with_iobinding(self._terms)
         for i, jt in enumerate(self._j.values()):
             self._t_all[i] = jt.t[0]
             self._s_all[i] = jt.s[0, 0]
@@ -200,7 +222,7 @@ class RevnmModel:
         for i, buffer in enumerate(self._pair_h):
             buffer[0] = h_a[i]
             buffer[1] = h_b[i]
-        self.session.run_with_iobinding(self._pair)
+        self.terms_session.run_with_iobinding(self._pair)
         np.copyto(self._pair_t_all, self._pair_t_buffer.transpose(1, 0, 2))
         np.copyto(self._pair_s_all, self._pair_s_buffer[:, :, 0].T)
         return self._pair_t_all, self._pair_s_all
@@ -220,13 +242,15 @@ class RevnmModel:
         """Run the graph a few times (first runs allocate and page in); not real-time."""
         for _ in range(runs):
             self.session.run_with_iobinding(self._inverse_all)
-            for binding in (
-                *self._inverse.values(),
-                *self._forward.values(),
-                self._terms,
-                self._pair,
-            ):
+            for binding in (*self._inverse.values(), *self._forward.values()):
                 self.session.run_with_iobinding(binding)
+            for binding in (self._terms, self._pair):
+                self.terms_session.run_with_iobinding(binding)
+
+    @property
+    def terms_graph(self) -> str:
+        """Which graph gives T and S: ``cut`` (:func:`_terms_session`) or ``full``."""
+        return "full" if self.terms_session is self.session else "cut"
 
 
 def read_metadata(path: Path, session: ort.InferenceSession) -> dict[str, Any]:
@@ -307,14 +331,53 @@ def load_model(path: str | Path, machine: MachineDescription) -> RevnmModel:
     meta = read_metadata(path, session)
     validate(path, meta, machine)
     _check_graph(path, session, meta)
-    model = RevnmModel(path, session, meta)
-    model.file_sha256 = hashlib.sha256(data).hexdigest()
+    model = RevnmModel(path, session, meta, _terms_session(data, meta))
     try:
         model.warm_up()
     except Exception as exc:
         raise ModelError(path, f"warm-up run failed: {exc}") from None
     _check_finite(path, model)
+    if model.terms_graph == "cut" and not _cut_agrees(model):
+        model = RevnmModel(path, session, meta)  # the full graph's T and S, then
+        model.warm_up()
+    model.file_sha256 = hashlib.sha256(data).hexdigest()
     return model
+
+
+def _cut_agrees(model: RevnmModel, samples: int = 64, seed: int = 0) -> bool:
+    """Whether the cut graph's T and S are the full graph's, bit for bit, on random state
+    sets over the trained range widened by half (single and paired runs). Not real-time."""
+    rng = np.random.default_rng(seed)
+    norm = model.meta["normalisation"]
+    lo = [np.asarray(norm[f"{j}.h"]["min"], float) for j in model.joints]
+    hi = [np.asarray(norm[f"{j}.h"]["max"], float) for j in model.joints]
+    dx = [np.zeros(3) for _ in model.joints]
+    for _ in range(samples):
+        pair = [[a + rng.uniform(-0.5, 1.5, a.shape) * (b - a) for a, b in zip(lo, hi, strict=True)]
+                for _ in range(2)]  # fmt: skip
+        t_pair, s_pair = (x.copy() for x in model.terms_pair(*pair))
+        for k, h in enumerate(pair):
+            full = model.inverse_all(h, dx)  # (u, T, S) per joint, from the full graph
+            t_full = np.array([t for _, t, _ in full])
+            s_full = np.array([s for _, _, s in full])
+            same = np.array_equal(t_full, t_pair[k], equal_nan=True)
+            if not (same and np.array_equal(s_full, s_pair[k], equal_nan=True)):
+                return False
+    return True
+
+
+def _terms_session(data: bytes, meta: dict[str, Any]) -> ort.InferenceSession | None:
+    """A session of the graph cut down to the T and S outputs (:func:`cut_model`: what the
+    hybrid's tick runs, eq 14's terms; 18 of the shipped model's 34 nodes, a third less time
+    per run with the same kernels), or None when it is not cut (then the full graph gives
+    them). load_model keeps it only if its outputs are the full graph's, bit for bit."""
+    joints = meta["joints"]
+    try:
+        cut = cut_model(data, [f"{j}.{k}" for j in joints for k in ("T", "S")])
+        options, providers = session_options(), ["CPUExecutionProvider"]
+        return ort.InferenceSession(cut, options, providers=providers)
+    except Exception:  # whatever stops the cut (CutError, onnxruntime's refusal): full graph
+        return None
 
 
 def _check_finite(path: Path, model: RevnmModel) -> None:

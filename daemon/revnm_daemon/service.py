@@ -173,6 +173,7 @@ class DaemonService(asyncio.DatagramProtocol):
             file_sha256=slot.model.file_sha256,
             created=meta.get("created"),
             form=slot.model.form,
+            terms_graph=slot.model.terms_graph,
         )
 
     def _check_model(self) -> None:

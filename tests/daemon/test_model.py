@@ -248,3 +248,48 @@ def test_terms_pair_gives_each_row_as_its_own_run_gives_it() -> None:
             t, s = model.terms_all(h)
             np.testing.assert_array_equal(t_pair[row], t)
             np.testing.assert_array_equal(s_pair[row], s)
+
+
+def test_the_terms_come_from_the_graph_cut_down_to_them_with_the_full_graphs_bits(
+    model: RevnmModel,
+) -> None:
+    """terms_all / terms_pair (the hybrid's tick) run the graph cut down to T and S from h
+    (issue 13: the full graph also runs the inverse and forward branches); their values are
+    the full graph's, bit for bit, inside and outside the trained range."""
+    assert model.terms_graph == "cut" and model.terms_session is not model.session
+    assert {i.name for i in model.terms_session.get_inputs()} == {f"{j}.h" for j in model.joints}
+    norm = model.meta["normalisation"]
+    rng = np.random.default_rng(11)
+    dx = [np.zeros(3) for _ in model.joints]
+    for _ in range(100):
+        h = [
+            np.asarray(norm[f"{j}.h"]["min"])
+            + rng.uniform(-1.0, 2.0, len(norm[f"{j}.h"]["min"]))
+            * (np.asarray(norm[f"{j}.h"]["max"]) - np.asarray(norm[f"{j}.h"]["min"]))
+            for j in model.joints
+        ]
+        full = model.inverse_all(h, dx)  # the full graph
+        t, s = model.terms_all(h)
+        np.testing.assert_array_equal(t, np.array([t_j for _, t_j, _ in full]))
+        np.testing.assert_array_equal(s, np.array([s_j for _, _, s_j in full]))
+
+
+def test_a_cut_graph_that_disagrees_is_not_used(
+    model_file: Path, machine: MachineDescription, training_set: TrainingSet, tmp_path: Path
+) -> None:
+    """load_model checks the cut graph against the full one; one whose T or S differ in any
+    bit (here: another model's) is dropped and the full graph gives the terms."""
+    import revnm_daemon.model as model_module  # noqa: PLC0415
+
+    other = _export(machine, training_set, tmp_path, seed=1).read_bytes()
+    cut_of = model_module._terms_session
+    patched = pytest.MonkeyPatch()
+    patched.setattr(model_module, "_terms_session", lambda data, meta: cut_of(other, meta))
+    try:
+        loaded = load_model(model_file, machine)
+    finally:
+        patched.undo()
+    assert loaded.terms_graph == "full" and loaded.terms_session is loaded.session
+    reference = load_model(model_file, machine)
+    h = [np.full(loaded.features[j], 0.5) for j in loaded.joints]
+    np.testing.assert_array_equal(loaded.terms_all(h)[0], reference.terms_all(h)[0].copy())
