@@ -11,6 +11,7 @@ cab at ``HOST:PORT``; each writes the file the next one reads, in one work folde
     WORK/model/                checkpoint and training report          (tools/train.py --telemetry)
     WORK/models/<machine>.onnx the deployed model                      (tools/export_onnx.py)
     WORK/tuned/                one tuned controller file per kind       (tools/tune_gains.py --cab)
+                               (a damped variant: --start tuned, from its kind's file there)
     WORK/evaluation/           Table 2 on the machine                  (revnm-evaluate --cab)
 
 On the bench (no ``--cab``) the flow starts the cab itself: one ``revnm-hil`` in lockstep on
@@ -38,6 +39,7 @@ from typing import Any
 import yaml
 
 from revnm.machine import load_machine
+from revnm_tools.tuning import kind_of
 
 ROOT = Path(__file__).parents[2]
 SHIPPED_DAEMON = ROOT / "daemon/revnm_daemon/configs/daemon.yaml"
@@ -150,6 +152,12 @@ class Flow:
         self.budgets = budgets
         self.base_config = base_config.resolve()
         self.controllers = tuple(controllers)
+        for n, kind in enumerate(self.controllers):
+            if kind_of(kind) != kind and kind_of(kind) not in self.controllers[:n]:
+                raise ValueError(
+                    f"controllers: {kind} starts from its kind's tuned gains: "
+                    f"list {kind_of(kind)} before it"
+                )
         self.overrides = dict(overrides or {})
         self.steps: list[StepResult] = []
         (work / "logs").mkdir(parents=True, exist_ok=True)
@@ -309,9 +317,13 @@ class Flow:
         self.write_daemon_config(model=True)
         (self.work / "tuned").mkdir(exist_ok=True)
         for kind in self.controllers:
+            # a damped variant (revnm_tools.tuning.DAMPED) starts from its kind's gains as
+            # tuned on this machine a step before (the extra search is its damping alone):
+            # from the shipped 39 t gains its larger box was a worse search at equal budget
+            warm = ["--start", "tuned"] if kind_of(kind) != kind else []
             await self.step(
                 f"tune-{kind}",
-                [*script("tools/tune_gains.py"), kind, *self.cab_args(), "--machine", m,
+                [*script("tools/tune_gains.py"), kind, *warm, *self.cab_args(), "--machine", m,
                  "--base-config", str(self.daemon_config),
                  "--commissioning", str(self.commissioning),
                  "--budget", str(b.tune_evaluations), "--budget-minutes", str(b.tune_minutes),
