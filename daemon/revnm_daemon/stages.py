@@ -33,6 +33,7 @@ other         the tick's bookkeeping (transition logs, overrun monitor, watchdog
 from __future__ import annotations
 
 import time
+from array import array
 
 import numpy as np
 
@@ -64,8 +65,10 @@ class StageTimer:
     def __init__(self, capacity: int = 16_384) -> None:
         self.capacity = capacity
         self._index = {name: i for i, name in enumerate(STAGES)}
-        self._zero = [0.0] * len(STAGES)
-        self._rows = [list(self._zero) for _ in range(capacity)]
+        # C doubles, written here: a ring of Python float lists grew by a new float object per
+        # mark until it wrapped (16k ticks, 14 min at 20 Hz: +4 % RSS in the reliability soak)
+        self._zero = array("d", [0.0] * len(STAGES))
+        self._rows = [array("d", self._zero) for _ in range(capacity)]
         self._row = self._rows[0]
         self._ticks = 0
         self._last = 0.0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import tracemalloc
+
 from revnm_daemon.stages import STAGES, StageTimer
 
 
@@ -29,3 +31,22 @@ def test_reset_starts_the_record_over() -> None:
     timer.end()
     timer.reset()
     assert timer.summary() == {"ticks": 0, "summarised": 0}
+
+
+def test_the_ring_allocates_nothing_as_it_fills() -> None:
+    # a daemon's memory must be flat from warm-up on (the reliability soak's < 1 % RSS)
+    timer = StageTimer(capacity=2000)
+    t = 0.0
+    tracemalloc.start()
+    try:
+        before = tracemalloc.get_traced_memory()[0]
+        for _ in range(2000):
+            t += 1e-3
+            timer.start(t)
+            for stage in STAGES:
+                timer.mark(stage)
+            timer.end()
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    assert grown < 20_000, grown  # bytes; a float object per mark would be ~600 kB here

@@ -57,14 +57,17 @@ async def test_kill_9_and_sigterm(tmp_path: Path) -> None:
     assert all(k["exit_code"] == -9 for k in result["kills"])
 
 
-async def test_authentication_via_the_campaign_report(tmp_path: Path) -> None:
-    report = await rel.run_campaign(tmp_path, quick=True, only=["auth"], seed=0)
+async def test_authentication_via_the_campaign_report(tmp_path: Path, monkeypatch) -> None:
+    # a relative --out, as a user types it (the key file's path once went in twice)
+    monkeypatch.chdir(tmp_path)
+    report = await rel.run_campaign(Path("campaign"), quick=True, only=["auth"], seed=0)
     result = report["items"]["auth"]
     assert "error" not in result, result.get("error")
     assert not _failed(result), _failed(result)
-    saved = json.loads((tmp_path / "report.json").read_text())
+    out = tmp_path / "campaign"
+    saved = json.loads((out / "report.json").read_text())
     assert saved["items"]["auth"]["per_kind_sent"] == result["per_kind_sent"]
-    assert "| auth |" in (tmp_path / "report.md").read_text() and report["passed"]
+    assert "| auth |" in (out / "report.md").read_text() and report["passed"]
 
 
 async def test_fuzzing_both_receivers(tmp_path: Path) -> None:

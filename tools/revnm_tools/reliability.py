@@ -1320,6 +1320,9 @@ async def run_campaign(
 ) -> dict[str, Any]:
     """Run the selected items into `out` and write report.json / report.md there; the items
     of :data:`CONTROLLER_ITEMS` run the tuned `controller`."""
+    # absolute: the daemon resolves a config's paths (key_file, model) against the config's
+    # folder, so a relative --out would be applied twice
+    out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     report: dict[str, Any] = {
         "seed": seed,
