@@ -9,7 +9,9 @@ by arrival: a hold the daemon sent on its timer (acking an older state) is count
 ``stale_answers`` and skipped. The next state goes out as soon as its predecessor's answer is
 in (lockstep), with the state's ``t`` on simulated time, so the daemon runs its full control
 path (the shipped configuration with the tuned controller, the simulation circle repeated) as
-at 20 Hz, only back to back.
+at 20 Hz, only back to back. ``--pace 0.05`` sends them at the machine's period instead: the
+daemon then idles between ticks as it does on a machine (its telemetry thread has written the
+row before the next state comes; its caches have gone cold), at 20 ticks per second.
 
 What is measured is checked (issue 13): everything is warmed up before the first state (the
 plant's numba compile here; the daemon warms its ONNX model before READY) and the first
@@ -44,7 +46,7 @@ Goal (issue 13): the hybrid with telemetry on, p99 <= 500 us and max <= 2000 us.
 
 Usage: .venv/bin/python tools/bench_daemon.py [--ticks 10000] [--warmup 500]
        [--controllers pd_compensated hybrid] [--telemetry on off] [--baseline DIR]
-       [--scheduling unit|default]
+       [--scheduling unit|default] [--pace 0.05]
 Exit: 0 every configuration drove (goal met or not, see "goal"); 1 a configuration did not
 measure what it names.
 """
@@ -142,7 +144,13 @@ async def _stage_times(daemon: DaemonProcess, timeout: float = 10.0) -> dict[str
 
 
 async def _run(
-    controller: str, telemetry: bool, ticks: int, warmup: int, tree: Path | None, folder: Path
+    controller: str,
+    telemetry: bool,
+    ticks: int,
+    warmup: int,
+    tree: Path | None,
+    folder: Path,
+    pace: float = 0.0,
 ) -> dict[str, Any]:
     machine = load_machine()
     params = PlantParams.from_machine(machine)
@@ -169,6 +177,7 @@ async def _run(
     stale = 0
     rss_before = 0
     cpu_before = 0.0
+    t_paced = time.perf_counter()
     try:
         for k in range(warmup + ticks):
             i = k - warmup
@@ -189,6 +198,10 @@ async def _run(
                 now=k * period,
             )
             seq = k  # the cab's states count from 0
+            if pace:  # the cab's own period: the daemon idles between ticks as on a machine
+                due = t_paced + k * pace
+                while (left := due - time.perf_counter()) > 0:
+                    time.sleep(left)
             t0 = time.perf_counter()
             sock.sendto(datagram, target)
             while True:  # the answer to this state, by ack; older answers are skipped
@@ -319,6 +332,12 @@ def main() -> int:
         default="unit",
         help="unit: the shipped systemd unit's CPU scheduling (SCHED_FIFO); default: none",
     )
+    parser.add_argument(
+        "--pace",
+        type=float,
+        default=0.0,
+        help="s between states (0.05: the machine's 20 Hz); default 0: back to back",
+    )
     args = parser.parse_args()
     if args.ticks < 100 or args.warmup < 50:
         parser.error("need --ticks >= 100 and --warmup >= 50 (arming takes 20 states)")
@@ -337,7 +356,7 @@ def main() -> int:
             for telemetry in args.telemetry:
                 for tree in trees:
                     on = telemetry == "on"
-                    run = _run(controller, on, args.ticks, args.warmup, tree, Path(tmp))
+                    run = _run(controller, on, args.ticks, args.warmup, tree, Path(tmp), args.pace)
                     result = asyncio.run(run)
                     runs.append(result)
                     print(
@@ -360,6 +379,7 @@ def main() -> int:
         goal["met"] = bool(lat["p99"] <= GOAL_P99_US and lat["max"] <= GOAL_MAX_US)
         goal["p99_us"], goal["max_us"] = lat["p99"], lat["max"]
     goal["scheduling"] = scheduling["policy"]
+    goal["pace_s"] = args.pace
     result = {
         "goal": goal,
         "scheduling": scheduling,
