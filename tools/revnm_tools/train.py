@@ -87,7 +87,7 @@ import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -307,11 +307,8 @@ def train(
         device=device, schedule=schedule, warmup=warmup, final_lr=final_lr, jobs=jobs,
         select=select, precondition=precondition,
     )  # fmt: skip
-    settings = FitSettings(
-        seed=seed, epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
-        clamp=clamp, schedule=schedule, warmup=warmup, final_lr=final_lr,
-        lr_plateau=lr_plateau, threads=threads, select=select, precondition=precondition,
-    )  # fmt: skip
+    # the loop's settings are the config's fields of the same names (one source for both)
+    settings = FitSettings(**{f.name: getattr(config, f.name) for f in fields(FitSettings)})
     joints = training_set.joints
     state_set = StateSet.from_dict(training_set.meta["state_set"])
     rounds = math.ceil(len(joints) / min(jobs, len(joints)))
