@@ -42,6 +42,7 @@ import numpy as np
 from revnm.config import ConfigError, Section
 from revnm.control._config import per_joint_pairs, per_joint_values
 from revnm.control._floats import floats as _floats
+from revnm.control.contour import ContourFeedback, contour_feedback_from_config
 from revnm.control.damping import (
     ErrorIntegrator,
     PressureFeedback,
@@ -209,10 +210,12 @@ class PDController:
         *,
         damping: PressureFeedback | None = None,
         integrator: ErrorIntegrator | None = None,
+        contour: ContourFeedback | None = None,
     ) -> None:
         self.gains = gains
         self.direction = np.asarray(direction, dtype=float)
         self.integrator = integrator if integrator is not None and integrator.active else None
+        self.contour = contour if contour is not None and contour.active else None
         self.damping = damping if damping is not None and damping.active else None
         self.component_names = self._option_names(type(self).component_names)
         # direction * gain per joint as Python floats, the product numpy forms first in
@@ -220,11 +223,14 @@ class PDController:
         self._dkp = (self.direction * gains.kp).tolist()
         self._dkd = (self.direction * gains.kd).tolist()
         self._dkff = (self.direction * gains.kff).tolist()
+        self._direction = self.direction.tolist()
 
     def _option_names(self, names: tuple[str, ...]) -> tuple[str, ...]:
-        """``names`` plus the components of the options in use (:mod:`revnm.control.damping`):
-        ``integral`` with the integrator, ``damping`` with the pressure feedback."""
+        """``names`` plus the components of the options in use (:mod:`revnm.control.damping`,
+        :mod:`revnm.control.contour`): ``integral`` with the integrator, ``contour`` with the
+        contour feedback, ``damping`` with the pressure feedback."""
         names = (*names, "integral") if self.integrator is not None else names
+        names = (*names, "contour") if self.contour is not None else names
         return (*names, "damping") if self.damping is not None else names
 
     @classmethod
@@ -238,6 +244,8 @@ class PDController:
             self.damping.reset()
         if self.integrator is not None:
             self.integrator.reset()
+        if self.contour is not None:
+            self.contour.reset()
 
     def _pd(self, ref: Reference, m: Measurement) -> dict[str, FloatArray]:
         """The PD's components (fresh arrays, for telemetry). Real-time path."""
@@ -282,13 +290,19 @@ class PDController:
         dt: float,
         hold: bool,
     ) -> list[float]:
-        """``v`` plus the integral action (valve side of the joint-space sum, like the PD),
-        when configured. Real-time path (floats in and out, as :meth:`_pd`)."""
-        if self.integrator is None:
-            return v
-        w = self.integrator.update(ref.q - m.q, dt, hold=hold)
-        parts["integral"] = i = self.direction * w
-        return [a + b for a, b in zip(v, i.tolist(), strict=True)]
+        """``v`` plus the integral action and the contour feedback (valve side of the
+        joint-space sum, like the PD), when configured. Real-time path (floats in and out, as
+        :meth:`_pd`)."""
+        if self.integrator is not None:
+            w = self.integrator.update(ref.q - m.q, dt, hold=hold)
+            parts["integral"] = i = self.direction * w
+            v = [a + b for a, b in zip(v, i.tolist(), strict=True)]
+        if self.contour is not None:
+            w_c = self.contour.update(_floats(m.q), ref.p, ref.pd, dt, hold=hold)
+            c = [d * w for d, w in zip(self._direction, w_c, strict=True)]
+            parts["contour"] = np.array(c)
+            v = [a + b for a, b in zip(v, c, strict=True)]
+        return v
 
     def _output(self, v: list[float], parts: dict[str, FloatArray]) -> list[float]:
         """The command from the PD sum ``v`` (subclasses shape it, adding their parts)."""
@@ -393,8 +407,11 @@ class DeadZoneCompensatedPD(PDController):
         scale: float | FloatArray = 1.0,
         damping: PressureFeedback | None = None,
         integrator: ErrorIntegrator | None = None,
+        contour: ContourFeedback | None = None,
     ) -> None:
-        super().__init__(gains, direction, damping=damping, integrator=integrator)
+        super().__init__(
+            gains, direction, damping=damping, integrator=integrator, contour=contour
+        )
         scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
         if np.any(~((scale >= 0.0) & (scale <= 1.0))):
             raise ValueError(f"scale must be in [0, 1], got {scale}")
@@ -484,7 +501,11 @@ def controller_from_config(
     default): ``pressure_gain`` (command per 100 bar, one number or per joint) and
     ``pressure_cutoff`` (Hz, default 0.5) for every kind; ``disturbance_gain`` (u s/rad) and
     ``disturbance_cutoff`` (Hz, default 1) for ``hybrid``; integral action for every kind:
-    ``ki`` (u per rad s) and ``integral_limit`` (command units, default 0.2).
+    ``ki`` (u per rad s) and ``integral_limit`` (command units, default 0.2); contour
+    feedback for every kind (:mod:`revnm.control.contour`,
+    :data:`~revnm.control.contour.CONTOUR_KEYS`; off by default): ``contour_gain`` (u/rad),
+    ``contour_ki`` (u per rad s), ``contour_limit`` (default 0.2), ``contour_min_speed``
+    (m/s, default 0.01).
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -503,9 +524,11 @@ def controller_from_config(
     period = machine.sampling_period
     damping = pressure_feedback_from_config(sec, machine, period=period)
     integrator = error_integrator_from_config(sec, machine, period=period)
+    contour = contour_feedback_from_config(sec, machine, period=period)
+    options = {"damping": damping, "integrator": integrator, "contour": contour}
     if kind == "pd":
         sec.done()
-        return PDController(gains, direction, damping=damping, integrator=integrator)
+        return PDController(gains, direction, **options)
     dz0, hw0 = _dead_zone_defaults(sec, machine, kind, measured)
     try:
         params = DeadZoneParams(
@@ -519,12 +542,8 @@ def controller_from_config(
     scale = per_joint_values(sec, "scale", joints, scale0, ge=0.0, le=1.0)
     if kind == "pd_compensated":
         sec.done()
-        return DeadZoneCompensatedPD(
-            gains, direction, params, scale=scale, damping=damping, integrator=integrator
-        )
-    return _hybrid_from_config(
-        sec, machine, model, gains, direction, params, scale, damping, integrator
-    )
+        return DeadZoneCompensatedPD(gains, direction, params, scale=scale, **options)
+    return _hybrid_from_config(sec, machine, model, gains, direction, params, scale, options)
 
 
 def _dead_zone_defaults(
@@ -568,8 +587,7 @@ def _hybrid_from_config(
     direction: FloatArray,
     params: DeadZoneParams,
     scale: FloatArray,
-    damping: PressureFeedback | None,
-    integrator: ErrorIntegrator | None,
+    options: Mapping[str, object],
 ) -> PDController:
     from revnm.control import hybrid  # noqa: PLC0415 (hybrid builds on this module)
 
@@ -602,9 +620,8 @@ def _hybrid_from_config(
             joints=joints,
             scale=scale,
             limits=limits,
-            damping=damping,
             observer=observer,
-            integrator=integrator,
+            **options,  # type: ignore[arg-type]
         )
     except hybrid.ModelMismatchError as exc:
         source = getattr(model, "path", None)  # the daemon's model names its file

@@ -81,6 +81,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from revnm.control._floats import floats as _floats
+from revnm.control.contour import ContourFeedback
 from revnm.control.controllers import (
     ControlOutput,
     DeadZoneCompensatedPD,
@@ -276,10 +277,17 @@ class HybridController(DeadZoneCompensatedPD):
         damping: PressureFeedback | None = None,
         observer: ResidualObserver | None = None,
         integrator: ErrorIntegrator | None = None,
+        contour: ContourFeedback | None = None,
     ) -> None:
         self.observer = observer if observer is not None and observer.active else None
         super().__init__(
-            gains, direction, params, scale=scale, damping=damping, integrator=integrator
+            gains,
+            direction,
+            params,
+            scale=scale,
+            damping=damping,
+            integrator=integrator,
+            contour=contour,
         )
         self.backstepping = backstepping
         self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)
