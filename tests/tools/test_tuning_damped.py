@@ -1,4 +1,5 @@
-"""The damped variants of the tuner (``<kind>_damped``): the same search, three more numbers."""
+"""The tuner's variants: ``<kind>_damped`` (the same search, three more numbers) and
+``<kind>_contour`` (the damped search, four more)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,14 @@ import yaml
 
 from revnm.control.controllers import controller_from_config
 from revnm.machine import load_machine
-from revnm_tools.tuning import BASES, BOXES, controller_section, kind_of, starting_point
+from revnm_tools.tuning import (
+    BASES,
+    BOXES,
+    controller_section,
+    kind_of,
+    parent_of,
+    starting_point,
+)
 
 
 def test_every_kind_has_a_damped_variant_with_its_box_and_three_damping_numbers() -> None:
@@ -44,3 +52,31 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
         yaml.safe_dump({"controller": dict(tuned["controller"], pressure_gain=0.3)})
     )
     assert starting_point("pd_damped", "tuned", tmp_path)["pressure_gain"] == 0.3
+
+
+def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
+    for kind in ("pd", "pd_compensated", "hybrid"):
+        contour = BOXES[f"{kind}_contour"]
+        assert contour[: len(BOXES[f"{kind}_damped"])] == BOXES[f"{kind}_damped"]
+        assert [p.key for p in contour[len(BOXES[f"{kind}_damped"]) :]] == [
+            "contour_gain.boom",
+            "contour_gain.arm",
+            "contour_ki.*",
+            "contour_limit.*",
+        ]
+        assert kind_of(f"{kind}_contour") == kind
+        assert parent_of(f"{kind}_contour") == f"{kind}_damped"
+        assert parent_of(f"{kind}_damped") == kind and parent_of(kind) is None
+    params = BOXES["pd_compensated_contour"]
+    section = controller_section(kind_of("pd_compensated_contour"), params, [0.5] * len(params))
+    controller = controller_from_config(section, load_machine())
+    assert controller.contour is not None and "contour" in controller.component_names
+    np.testing.assert_allclose(controller.contour.gain, [2.0**0.5] * 2, rtol=1e-5)
+
+
+def test_a_contour_warm_start_begins_at_the_tuned_damped_gains(tmp_path: Path) -> None:
+    damped = {"controller": {"kind": "pd", "kp": 9.0, "pressure_gain": 0.4}}
+    (tmp_path / "pd_damped.yaml").write_text(yaml.safe_dump(damped))
+    start = starting_point("pd_contour", "tuned", tmp_path)
+    assert start["kp"] == 9.0 and start["pressure_gain"] == 0.4
+    assert start["contour_gain"] == BASES["pd_contour"]["contour_gain"]

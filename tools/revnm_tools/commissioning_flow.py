@@ -39,7 +39,7 @@ from typing import Any
 import yaml
 
 from revnm.machine import load_machine
-from revnm_tools.tuning import kind_of
+from revnm_tools.tuning import parent_of
 
 ROOT = Path(__file__).parents[2]
 SHIPPED_DAEMON = ROOT / "daemon/revnm_daemon/configs/daemon.yaml"
@@ -153,10 +153,11 @@ class Flow:
         self.base_config = base_config.resolve()
         self.controllers = tuple(controllers)
         for n, kind in enumerate(self.controllers):
-            if kind_of(kind) != kind and kind_of(kind) not in self.controllers[:n]:
+            parent = parent_of(kind)
+            if parent is not None and parent not in self.controllers[:n]:
                 raise ValueError(
-                    f"controllers: {kind} starts from its kind's tuned gains: "
-                    f"list {kind_of(kind)} before it"
+                    f"controllers: {kind} starts from the tuned gains of {parent}: "
+                    f"list {parent} before it"
                 )
         self.overrides = dict(overrides or {})
         self.steps: list[StepResult] = []
@@ -317,10 +318,11 @@ class Flow:
         self.write_daemon_config(model=True)
         (self.work / "tuned").mkdir(exist_ok=True)
         for kind in self.controllers:
-            # a damped variant (revnm_tools.tuning.DAMPED) starts from its kind's gains as
-            # tuned on this machine a step before (the extra search is its damping alone):
-            # from the shipped 39 t gains its larger box was a worse search at equal budget
-            warm = ["--start", "tuned"] if kind_of(kind) != kind else []
+            # a variant (damped, contour: revnm_tools.tuning.parent_of) starts from its
+            # parent's gains as tuned on this machine a step before (the extra search is its
+            # option alone): from the shipped 39 t gains its larger box was a worse search at
+            # equal budget
+            warm = ["--start", "tuned"] if parent_of(kind) is not None else []
             await self.step(
                 f"tune-{kind}",
                 [*script("tools/tune_gains.py"), kind, *warm, *self.cab_args(), "--machine", m,

@@ -167,12 +167,38 @@ _DAMPING = [
     Param("pressure_cutoff.*", 0.1, 2.0),
 ]
 BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.items())})
+# Cross-coupled contour control (revnm.control.contour: feedback of the tip's error across the
+# path through the tip Jacobian, with integral) on top of the damped variant, ``<kind>_contour``
+# (issue 14), four more parameters: the proportional gain per joint (u per rad of the joint
+# move that cancels the cross-track error; 0.1 is practically off, above about 10 it rings on
+# the experiment circle), the integral's gain and its clamp, one number each for both joints.
+CONTOUR = "_contour"
+_CONTOUR = [
+    Param("contour_gain.boom", 0.1, 20.0),
+    Param("contour_gain.arm", 0.1, 20.0),
+    Param("contour_ki.*", 0.05, 10.0),
+    Param("contour_limit.*", 0.01, 0.2),
+]
+BOXES.update(
+    {f"{kind}{CONTOUR}": BOXES[f"{kind}{DAMPED}"] + _CONTOUR for kind in ("pd", "pd_compensated",
+                                                                        "hybrid")}
+)  # fmt: skip
 """Search box per controller kind (see the comment above)."""
 
 
 def kind_of(name: str) -> str:
-    """The controller kind of a tuned variant's name (``hybrid_damped`` -> ``hybrid``)."""
-    return name.removesuffix(DAMPED)
+    """The controller kind of a tuned variant's name (``hybrid_damped``, ``hybrid_contour``
+    -> ``hybrid``)."""
+    return name.removesuffix(CONTOUR).removesuffix(DAMPED)
+
+
+def parent_of(name: str) -> str | None:
+    """The variant whose tuned gains a variant starts from (``--start tuned``) and which must
+    be tuned before it: ``<kind>_damped`` -> ``<kind>``, ``<kind>_contour`` ->
+    ``<kind>_damped``; None for a kind."""
+    if name.endswith(CONTOUR):
+        return kind_of(name) + DAMPED
+    return kind_of(name) if name != kind_of(name) else None
 
 
 def _shipped_controller() -> dict[str, Any]:
@@ -195,25 +221,35 @@ def _bases() -> dict[str, dict[str, Any]]:
         "pressure_gain": {"boom": 0.1, "arm": 0.1},
         "pressure_cutoff": {"boom": 0.5, "arm": 0.5},
     }
+    contour = {
+        "contour_gain": {"boom": 1.0, "arm": 1.0},
+        "contour_ki": {"boom": 0.5, "arm": 0.5},
+        "contour_limit": {"boom": 0.05, "arm": 0.05},
+    }
     bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
-    return {**bases, **{f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}}
+    damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
+    contoured = {f"{k}{CONTOUR}": dict(v, **damping, **contour) for k, v in bases.items()}
+    return {**bases, **damped, **contoured}
 
 
 BASES: dict[str, dict[str, Any]] = _bases()
 """Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 0.7 /s
 (the controller's default), smoothing 0.1 s, the whole inversion, no preview; a damped variant:
-its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner."""
+its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner; a contour variant: the
+damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05."""
 
 
 def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:
     """Evaluation 1's controller section: :data:`BASES` (``shipped``) or the tuned file in
-    ``out_dir`` over it (``tuned``; a key the file lacks keeps its BASES value). A damped
-    variant not tuned yet starts from its kind's tuned file (plus the BASES damping)."""
+    ``out_dir`` over it (``tuned``; a key the file lacks keeps its BASES value). A variant not
+    tuned yet starts from its parent's tuned file (:func:`parent_of`; plus the BASES values of
+    what the parent lacks: the damping, the contour feedback)."""
     if start == "shipped":
         return BASES[kind]
     path = out_dir / f"{kind}.yaml"
-    if kind != kind_of(kind) and not path.is_file():
-        path = out_dir / f"{kind_of(kind)}.yaml"
+    parent = parent_of(kind)
+    if parent is not None and not path.is_file():
+        path = out_dir / f"{parent}.yaml"
     try:
         tuned = yaml.safe_load(path.read_text())["controller"]
     except (OSError, KeyError, TypeError) as exc:
