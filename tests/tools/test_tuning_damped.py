@@ -57,8 +57,8 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
 def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     for kind in ("pd", "pd_compensated", "hybrid"):
         contour = BOXES[f"{kind}_contour"]
-        assert contour[: len(BOXES[f"{kind}_damped"])] == BOXES[f"{kind}_damped"]
-        assert [p.key for p in contour[len(BOXES[f"{kind}_damped"]) :]] == [
+        assert contour[4:] == BOXES[f"{kind}_damped"]  # its own four first (refined first)
+        assert [p.key for p in contour[:4]] == [
             "contour_gain.boom",
             "contour_gain.arm",
             "contour_ki.*",

@@ -172,6 +172,9 @@ BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.item
 # (issue 14), four more parameters: the proportional gain per joint (u per rad of the joint
 # move that cancels the cross-track error; 0.1 is practically off, above about 10 it rings on
 # the experiment circle), the integral's gain and its clamp, one number each for both joints.
+# They come first in the box: the variant starts from the tuned damped gains (``--start
+# tuned``), and the coordinate refinement goes through the box in order, so at the shared
+# budget its four new numbers are refined before the parent's, which were refined already.
 CONTOUR = "_contour"
 _CONTOUR = [
     Param("contour_gain.boom", 0.1, 20.0),
@@ -180,7 +183,7 @@ _CONTOUR = [
     Param("contour_limit.*", 0.01, 0.2),
 ]
 BOXES.update(
-    {f"{kind}{CONTOUR}": BOXES[f"{kind}{DAMPED}"] + _CONTOUR for kind in ("pd", "pd_compensated",
+    {f"{kind}{CONTOUR}": _CONTOUR + BOXES[f"{kind}{DAMPED}"] for kind in ("pd", "pd_compensated",
                                                                         "hybrid")}
 )  # fmt: skip
 """Search box per controller kind (see the comment above)."""
