@@ -21,11 +21,13 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -146,6 +148,10 @@ class RevnmModel:
             self._pair.bind_ortvalue_output(f"{j}.S", self._value(self._pair_s[i]))
         self._pair_t_all = np.zeros((2, n, 3))
         self._pair_s_all = np.zeros((2, n))
+        self._run_pair = _runner(self.terms_session, self._pair)
+        # the outputs' rows in the order terms_pair returns them, (2, J, 3) and (2, J): views
+        self._pair_t_rows = self._pair_t_buffer.transpose(1, 0, 2)
+        self._pair_s_rows = self._pair_s_buffer[:, :, 0].T
 
     def _inverse_outputs(self, j: str) -> list[tuple[str, np.ndarray]]:
         jt = self._j[j]
@@ -219,13 +225,25 @@ class RevnmModel:
         """Real-time path. :meth:`terms_all` of two state sets in one session run (batch 2;
         each row as the single-sample run gives it): T (2, J, 3) and S (2, J), ``h_a``,
         ``h_b`` in joint order. The arrays are reused by the next call."""
+        self._pair_run(h_a, h_b)
+        np.copyto(self._pair_t_all, self._pair_t_rows)
+        np.copyto(self._pair_s_all, self._pair_s_rows)
+        return self._pair_t_all, self._pair_s_all
+
+    def terms_pair_floats(
+        self, h_a: Any, h_b: Any
+    ) -> tuple[list[list[list[float]]], list[list[float]]]:
+        """Real-time path. :meth:`terms_pair` as Python floats: T [[row of 3] per joint] and
+        S [value per joint] of ``h_a`` and of ``h_b`` (``(T_a, T_b), (S_a, S_b)``; float32
+        to float is exact, so the same values), without the float64 copies."""
+        self._pair_run(h_a, h_b)
+        return self._pair_t_rows.tolist(), self._pair_s_rows.tolist()
+
+    def _pair_run(self, h_a: Any, h_b: Any) -> None:
         for i, buffer in enumerate(self._pair_h):
             buffer[0] = h_a[i]
             buffer[1] = h_b[i]
-        self.terms_session.run_with_iobinding(self._pair)
-        np.copyto(self._pair_t_all, self._pair_t_buffer.transpose(1, 0, 2))
-        np.copyto(self._pair_s_all, self._pair_s_buffer[:, :, 0].T)
-        return self._pair_t_all, self._pair_s_all
+        self._run_pair()
 
     def forward(self, joint: str, h: np.ndarray, x2: float, x3: float, u: float) -> np.ndarray:
         """Real-time path. Eq 14 for one sample: the predicted (dx1, dx2, dx3), physical
@@ -251,6 +269,24 @@ class RevnmModel:
     def terms_graph(self) -> str:
         """Which graph gives T and S: ``cut`` (:func:`_terms_session`) or ``full``."""
         return "full" if self.terms_session is self.session else "cut"
+
+
+def _runner(session: ort.InferenceSession, binding: ort.IOBinding) -> Callable[[], None]:
+    """``session.run_with_iobinding(binding)`` as a call without arguments. The Python
+    wrapper of onnxruntime checks the binding's session and WebGPU graph capture on every run
+    (a few us of the tick); with no capture (a CPU session: checked here, once) it only
+    forwards to the C++ session, so that one is called directly, the same run."""
+    inner = getattr(session, "_sess", None)
+    raw = getattr(binding, "_iobinding", None)
+    capture = getattr(inner, "is_webgpu_graph_capture_enabled", None)
+    if (
+        inner is not None
+        and raw is not None
+        and getattr(binding, "_session", None) is inner
+        and (capture is None or not capture())
+    ):
+        return functools.partial(inner.run_with_iobinding, raw, None)
+    return functools.partial(session.run_with_iobinding, binding)
 
 
 def read_metadata(path: Path, session: ort.InferenceSession) -> dict[str, Any]:

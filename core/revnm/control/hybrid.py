@@ -172,6 +172,18 @@ class JointScales:
         t0, t1 = float(t[0]), float(t[1])
         return dx[0] + dx[3] * (t0 + n2), dx[1] + dx[4] * (t1 + n3)
 
+    def change_constants(self) -> tuple[float, ...]:
+        """:meth:`changes`' constants (x_lo[1:3], x_span[1:3], dx_lo[0:2], dx_span[0:2]),
+        for a caller that inlines it (the hybrid's tick)."""
+        x, dx = self._x, self._dx  # type: ignore[attr-defined]
+        return (x[1], x[2], x[4], x[5], dx[0], dx[1], dx[3], dx[4])
+
+    def command_constants(self) -> tuple[float, float, float, float]:
+        """:meth:`command`'s constants (dx_lo[2], dx_span[2], u_lo, u_span), for a caller
+        that inlines it (the hybrid's tick)."""
+        dx = self._dx  # type: ignore[attr-defined]
+        return (dx[2], dx[5], self.u_lo, self.u_span)
+
     def command(self, t3: float, s: float, dx3: float) -> float:
         """Eq 15 row 3 in physical units: the u whose predicted dx3 is ``dx3``."""
         n = (dx3 - self._dx[2]) / self._dx[5]
@@ -337,6 +349,9 @@ class HybridController(DeadZoneCompensatedPD):
         self.model_period = period
         self.layouts = layouts
         self.scales = scales
+        # JointScales.changes' constants per joint, as _state reads them
+        self._changes = [sc.change_constants() for sc in scales]
+        self._commands = [sc.command_constants() for sc in scales]
         self.history = history
         self.ref_history = ref_history
         lim = self.limits
@@ -504,17 +519,25 @@ class HybridController(DeadZoneCompensatedPD):
         self, history: FeatureHistory, t_rows: list[list[float]], s_values: list[float]
     ) -> tuple[Any, str | None]:
         """:meth:`_predict` from the model's T (J, 3) and S (J,) for ``history`` (as
-        floats). Real-time path."""
+        floats). Real-time path: plain loops (a generator costs a frame switch per item),
+        :meth:`JointScales.changes` inlined from its constants (:attr:`_changes`)."""
         isfinite = math.isfinite
-        if not (all(isfinite(x) for row in t_rows for x in row) and all(map(isfinite, s_values))):
-            return None, "model output not finite"
-        states = history.newest_states().tolist()
-        x2, x3 = [row[1] for row in states], [row[2] for row in states]
-        d1, d2 = [], []
-        for scales, ti, a, b in zip(self.scales, t_rows, x2, x3, strict=True):
-            c1, c2 = scales.changes(ti, a, b)
-            d1.append(c1)
-            d2.append(c2)
+        for row in t_rows:
+            for x in row:
+                if not isfinite(x):
+                    return None, "model output not finite"
+        for x in s_values:
+            if not isfinite(x):
+                return None, "model output not finite"
+        x2, x3, d1, d2 = [], [], [], []
+        for (x_lo1, x_lo2, x_span1, x_span2, dx0, dx1, dx3, dx4), ti, (_, a, b) in zip(
+            self._changes, t_rows, history.newest_states().tolist(), strict=True
+        ):
+            x2.append(a)
+            x3.append(b)
+            # JointScales.changes: eq 14 rows 1-2 in physical units (its operations, in order)
+            d1.append(dx0 + dx3 * (ti[0] + (a - x_lo1) / x_span1))
+            d2.append(dx1 + dx4 * (ti[1] + (b - x_lo2) / x_span2))
         return (t_rows, s_values, x2, x3, d1, d2), None
 
     def _predict_both(self, on_reference: bool) -> tuple[Any, str | None, Any]:
@@ -522,8 +545,10 @@ class HybridController(DeadZoneCompensatedPD):
         reference history from the same model run when the model can (``terms_pair``: one
         run instead of two); else None for it (the caller predicts it). Results and faults
         are those of one run each, in the same order. Real-time path."""
-        pair = getattr(self.model, "terms_pair", None) if on_reference else None
-        if pair is None:
+        model = self.model
+        # (the floats form when the model has it: the same values without float64 copies)
+        pair = getattr(model, "terms_pair_floats", None) or getattr(model, "terms_pair", None)
+        if pair is None or not on_reference:
             return (*self._predict(self.history), None)
         hs, hs_ref = self._pair_inputs()
         if hs_ref is None:  # an input's fault: found and named as _predict finds it
@@ -537,7 +562,9 @@ class HybridController(DeadZoneCompensatedPD):
             return None, f"model error: {type(exc).__name__}: {exc}", None
         if mark is not None:
             mark("model")
-        (t, t_ref), (s, s_ref) = np.asarray(t_pair).tolist(), np.asarray(s_pair).tolist()
+        if type(t_pair) is not list:
+            t_pair, s_pair = np.asarray(t_pair).tolist(), np.asarray(s_pair).tolist()
+        (t, t_ref), (s, s_ref) = t_pair, s_pair
         return (*self._state(self.history, t, s), self._state(self.ref_history, t_ref, s_ref))
 
     def _pair_inputs(self) -> tuple[list[FloatArray], list[FloatArray] | None]:
@@ -606,26 +633,34 @@ class HybridController(DeadZoneCompensatedPD):
             used, x1 = state, q
         t, s, x2, x3, d1, d2 = used
         step = self.model_period if per_period else 1.0
-        rate, accel = [a / step for a in d1], [a / step for a in d2]
-        t1 = [a - b for a, b in zip(rate, x2, strict=True)]
-        t2 = [a - b for a, b in zip(accel, x3, strict=True)]
+        rate, accel, t1, t2 = [], [], [], []
+        for a, b, c, d in zip(d1, d2, x2, x3, strict=True):
+            r, acc = a / step, b / step
+            rate.append(r)
+            accel.append(acc)
+            t1.append(r - c)
+            t2.append(acc - d)
         d_first, d_second = self._t_estimator.estimate(m.t, t1 + t2).tolist()
         w = lim.derivative_weight
-        t1_dot = [w * a for a in d_first[:n]]
-        t1_ddot = [w * a for a in d_second[:n]]
-        t2_dot = [w * a for a in d_first[n:]]
         u = []
-        for i, (r1, r2, r3) in enumerate(self._r):
+        exp = math.exp
+        for i, ((r1, r2, r3), (dx_lo, dx_span, u_lo, u_span)) in enumerate(
+            zip(self._r, self._commands, strict=True)
+        ):
+            t1_dot, t1_ddot, t2_dot = w * d_first[i], w * d_second[i], w * d_first[n + i]
             z1 = x1[i] - rq[i]  # eq 16
             z1_dot = rate[i] - rqd[i]  # = T1 + x2 - x2_ref
-            z1_ddot = accel[i] + t1_dot[i] - rqdd[i]  # = T2 + x3 + T1' - x3_ref
-            jerk = rqddd[i] - t2_dot[i] - t1_ddot[i] - r1 * z1 - r2 * z1_dot - r3 * z1_ddot
-            u.append(self.scales[i].command(t[i][2], s[i], jerk * step))  # eq 21
+            z1_ddot = accel[i] + t1_dot - rqdd[i]  # = T2 + x3 + T1' - x3_ref
+            jerk = rqddd[i] - t2_dot - t1_ddot - r1 * z1 - r2 * z1_dot - r3 * z1_ddot
+            # eq 21 (JointScales.command inlined: its operations, in order)
+            u.append(u_lo + u_span * exp(-s[i]) * ((jerk * step - dx_lo) / dx_span - t[i][2]))
         if not all(map(math.isfinite, u)):
             return zero, "model command not finite"
-        if any(abs(x) > lim.reject_command for x in u):
-            i = max(range(n), key=lambda k: abs(u[k]))  # the first largest, as np.argmax
-            return zero, f"{self.joints[i]}: model command {u[i]:.2f} beyond +-{lim.reject_command}"
+        reject = lim.reject_command
+        for x in u:
+            if abs(x) > reject:
+                i = max(range(n), key=lambda k: abs(u[k]))  # the first largest, as np.argmax
+                return zero, f"{self.joints[i]}: model command {u[i]:.2f} beyond +-{reject}"
         limit = lim.command_limit
         u = [min(max(x, -limit), limit) for x in u]  # = np.clip of finite values
         if lim.smoothing_time > 0.0:  # first-order low-pass: the one-period inverse is deadbeat

@@ -33,6 +33,7 @@ from revnm.protocol.messages import (
     Message,
     Mode,
     StateMessage,
+    state_from_fields,
 )
 
 __all__ = ["check_key", "decode", "encode"]
@@ -300,9 +301,30 @@ def _command_from_wire(wire: Mapping[str, Any], version: object) -> CommandMessa
     )
 
 
+def _quick_state(wire: dict[Any, Any]) -> StateMessage | None:
+    """The state of a `wire` map of a state's keys only, in one pass
+    (:func:`~revnm.protocol.messages.state_from_fields`), or None: then the full path below
+    decodes it or names what is wrong, as without this one. Real-time path."""
+    get = wire.get
+    p, pump = get("p"), get("pump")
+    if (p is None and "p" in wire) or (pump is None and "pump" in wire):
+        return None  # an explicit nil: the full path names it
+    if type(pump) is dict:
+        pump = (pump.get("p"), pump.get("disp"))  # (a missing one fails the float check)
+    elif pump is not None:
+        return None
+    return state_from_fields(
+        get("epoch"), get("seq"), get("t"), get("q"), get("u"), get("status"), p, pump, get("v")
+    )
+
+
 def _message_from_wire(wire: object) -> Message:
     if not isinstance(wire, dict):
         raise DecodeError(DecodeReason.NOT_A_MAP, type(wire).__name__)
+    if wire.get("type") == _STATE and wire.keys() <= _STATE_KEYS:  # (the tick's case)
+        state = _quick_state(wire)
+        if state is not None:
+            return state
     # (the keys of a state without unknown keys pass at C speed; the rest key by key)
     if not wire.keys() <= _STATE_KEYS and not all(isinstance(key, str) for key in wire):
         raise DecodeError(DecodeReason.WRONG_TYPE, "top-level keys must be str")

@@ -39,6 +39,7 @@ from revnm.protocol.messages import (
     check_duration,
     check_epoch,
     check_joint_names,
+    command_from_fields,
 )
 
 __all__ = ["ControllerLink", "StreamMode"]
@@ -372,9 +373,10 @@ class ControllerLink:
     ) -> bytes:
         if self._next_seq > SEQ_MAX:
             raise LocalProtocolError("command seq exhausted: restart with a new epoch")
-        message = CommandMessage(
-            epoch=self.epoch, seq=self._next_seq, t=now, ack=ack, mode=mode, u=u
-        )
+        # the constructor's checks in one pass for what a tick hands over, else the constructor
+        message = command_from_fields(
+            self.epoch, self._next_seq, now, ack, mode, u
+        ) or CommandMessage(epoch=self.epoch, seq=self._next_seq, t=now, ack=ack, mode=mode, u=u)
         datagram = encode(message, self._key)
         self._next_seq += 1  # only once the datagram exists: seq counts messages sent
         self.last_command = message

@@ -375,6 +375,150 @@ Message = StateMessage | CommandMessage
 """Either message kind, as returned by `decode`."""
 
 
+# --- one-pass forms of the constructors' checks (real-time path, issue 13) ---
+#
+# Each returns the message its class's constructor would build, for arguments of the types
+# a stream carries (exact ints, floats, dicts of joint names checked before), checked in one
+# pass without the calls and the error paths of the field checks; or None for anything else,
+# and the caller then calls the constructor, which builds the same message or raises its
+# error. So these accept a subset of what the constructors accept (tested) and never decide
+# an error themselves.
+
+
+def _quick_floats(value: object, low: float, high: float) -> MappingProxyType | None:
+    """:func:`_joint_map` of a dict joint -> float in [low, high] (finite), or None."""
+    if type(value) is not dict or len(value) > MAX_JOINTS:
+        return None
+    for name, item in value.items():
+        if not (type(name) is str and name in _KNOWN_NAMES and type(item) is float):
+            return None
+        if not low <= item <= high:  # (NaN fails, infinities fail the finite bounds)
+            return None
+    return MappingProxyType(dict(value))
+
+
+_FLOAT_MAX: Final = 1.7976931348623157e308
+
+
+def state_from_fields(  # noqa: PLR0911 (one pass: every refusal returns at once)
+    epoch: object,
+    seq: object,
+    t: object,
+    q: object,
+    u: object,
+    status: object,
+    p: object,
+    pump: object,
+    v: object,
+) -> StateMessage | None:
+    """``StateMessage(...)`` of these fields in one pass when they are of a stream's types
+    (``pump`` a (p, disp) tuple or None, ``p`` a dict joint -> [cap, rod] list or None),
+    else None (then call the constructor). Real-time path (the decoder's)."""
+    if not (
+        type(v) is int
+        and v == PROTOCOL_VERSION
+        and type(epoch) is int
+        and 0 <= epoch <= EPOCH_MAX
+        and type(seq) is int
+        and 0 <= seq <= SEQ_MAX
+        and type(t) is float
+        and -_FLOAT_MAX <= t <= _FLOAT_MAX
+        and type(status) is int
+        and 0 <= status <= 2**64 - 1
+    ):
+        return None
+    q_map = _quick_floats(q, -_FLOAT_MAX, _FLOAT_MAX)
+    u_map = _quick_floats(u, -_FLOAT_MAX, _FLOAT_MAX)
+    if q_map is None or u_map is None:
+        return None
+    p_map = None
+    if p is not None:
+        if type(p) is not dict or len(p) > MAX_JOINTS:
+            return None
+        pressures = {}
+        for name, item in p.items():
+            if not (type(name) is str and name in _KNOWN_NAMES):
+                return None
+            found = _quick_pressures(item)
+            if found is None:
+                return None
+            pressures[name] = found
+        p_map = MappingProxyType(pressures)
+    reading = None
+    if pump is not None:
+        if type(pump) is not tuple or len(pump) != 2:
+            return None
+        pressure, displacement = pump
+        if not (
+            type(pressure) is float
+            and type(displacement) is float
+            and math.isfinite(pressure)
+            and math.isfinite(displacement)
+        ):
+            return None
+        reading = PumpReading(pressure, displacement)
+    message = _NEW(StateMessage)
+    _SET(message, "epoch", epoch)
+    _SET(message, "seq", seq)
+    _SET(message, "t", t)
+    _SET(message, "q", q_map)
+    _SET(message, "u", u_map)
+    _SET(message, "status", _status_bits(status))
+    _SET(message, "p", p_map)
+    _SET(message, "pump", reading)
+    _SET(message, "v", PROTOCOL_VERSION)
+    return message
+
+
+def command_from_fields(
+    epoch: object, seq: object, t: object, ack: object, mode: object, u: object
+) -> CommandMessage | None:
+    """``CommandMessage(epoch=..., ..., u=u)`` in one pass when the fields are of the types
+    a link sends (``ack`` a tuple of two ints, ``mode`` a Mode, ``u`` a dict joint -> float
+    or None), else None (then call the constructor). Real-time path (the link's answer)."""
+    if not (
+        type(epoch) is int
+        and 0 <= epoch <= EPOCH_MAX
+        and type(seq) is int
+        and 0 <= seq <= SEQ_MAX
+        and type(t) is float
+        and -_FLOAT_MAX <= t <= _FLOAT_MAX
+        and type(ack) is tuple
+        and len(ack) == 2
+        and type(mode) is Mode
+    ):
+        return None
+    ack_epoch, ack_seq = ack
+    if not (
+        type(ack_epoch) is int
+        and 0 <= ack_epoch <= EPOCH_MAX
+        and type(ack_seq) is int
+        and 0 <= ack_seq <= SEQ_MAX
+    ):
+        return None
+    if u is None:
+        if mode is Mode.DRIVE:
+            return None
+        u_map = MappingProxyType({})
+    else:
+        u_map = _quick_floats(u, -1.0, 1.0)
+        if u_map is None or (mode is Mode.DRIVE and not u_map):
+            return None
+    message = _NEW(CommandMessage)
+    _SET(message, "epoch", epoch)
+    _SET(message, "seq", seq)
+    _SET(message, "t", t)
+    _SET(message, "ack", ack)
+    _SET(message, "mode", mode)
+    _SET(message, "u", u_map)
+    _SET(message, "v", PROTOCOL_VERSION)
+    return message
+
+
+_NEW: Final = object.__new__
+_SET: Final = object.__setattr__
+
+
 def check_joint_names(joints: object) -> tuple[str, ...]:
     """Validate a link's configured joint names: a non-empty iterable of distinct names.
 
