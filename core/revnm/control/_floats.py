@@ -20,6 +20,9 @@ def floats(values: Any) -> list[float]:
     kind = type(values)
     if kind is list:
         return values
-    if kind is np.ndarray and values.dtype == np.float64:
+    if kind is np.ndarray and values.dtype is _FLOAT64:  # (identity: numpy's own float64)
         return values.tolist()
     return np.asarray(values, dtype=float).tolist()
+
+
+_FLOAT64 = np.dtype(np.float64)

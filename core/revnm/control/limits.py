@@ -176,28 +176,36 @@ class CommandLimiter:
         """Limit the controller's command ``u`` at measured angles ``q`` (rad), ``dt`` s after
         the previous command. Real-time path: per joint in Python floats (soft_limit_scale's
         arithmetic, and the clips as numpy's minimum / maximum decide, NaN and signed zeros
-        included: :func:`_np_max`), without a dozen numpy calls on 2-element arrays."""
+        included), without a dozen numpy calls on 2-element arrays."""
         requested = np.array(u, dtype=float)  # a copy: the result must not change later
         y = self.kin.piston_positions(np.asarray(q, dtype=float).tolist())
         max_abs = self.max_abs
         step = self.max_rate * min(max(dt, 0.0), self.period)
         out, invalid, scales, saturated, rate_limited = [], [], [], [], []
         columns = zip(requested.tolist(), y, self._soft, self._previous.tolist(), strict=True)
+        isnan, isfinite = math.isnan, math.isfinite
         for r, yi, (stroke, z, span), previous in columns:
-            bad = not math.isfinite(r)
+            bad = not isfinite(r)
             f = 0.0 if bad else r  # never trust a NaN: that joint goes neutral
             scale = 1.0
             if f != 0.0:
                 # distance to the stroke end the command drives towards (+u extends: y grows)
                 x = (((stroke - yi) if f > 0.0 else yi) - z) / span
-                if math.isnan(x):  # position unknown: do not drive
+                if isnan(x):  # position unknown: do not drive
                     scale = 0.0
                 else:
                     x = min(max(x, 0.0), 1.0)
                     scale = x * x * (3.0 - 2.0 * x)
             soft = f * scale
-            clipped = _np_min(_np_max(soft, -max_abs), max_abs)
-            value = _np_min(_np_max(clipped, previous - step), previous + step)
+            # np.minimum(np.maximum(soft, -max_abs), max_abs), then the same within the slew
+            # step around the previous output, as numpy's float64 maximum / minimum decide:
+            # NaN if either is NaN, of equal values (signed zeros) the second
+            low, high = -max_abs, max_abs
+            a = soft if soft > low or isnan(soft) else low
+            clipped = a if a < high or isnan(a) else high
+            low, high = previous - step, previous + step
+            a = clipped if clipped > low or isnan(clipped) else low
+            value = a if a < high or isnan(a) else high
             invalid.append(bad)
             scales.append(scale)
             saturated.append(clipped != soft)
@@ -215,14 +223,3 @@ class CommandLimiter:
             rate_limited=flags[2],
             invalid=flags[0],
         )
-
-
-def _np_max(a: float, b: float) -> float:
-    """np.maximum(a, b) on floats: NaN if either is NaN; of equal values (signed zeros) the
-    second, as numpy's float64 maximum returns it."""
-    return a if a > b or math.isnan(a) else b
-
-
-def _np_min(a: float, b: float) -> float:
-    """np.minimum(a, b) on floats (see :func:`_np_max`)."""
-    return a if a < b or math.isnan(a) else b

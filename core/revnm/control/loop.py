@@ -410,7 +410,7 @@ class ControlLoop:
             mark("checks")
         sup = self.supervisor
         was_running = sup.state is State.RUNNING
-        transitions = [sup.handle(StateReceived(status, armed, issues))]
+        transitions = [sup.handle_state(status, armed, issues)]  # = handle(StateReceived(...))
         self._after(transitions[-1])
         if mark is not None:
             mark("supervisor")

@@ -108,7 +108,13 @@ class MotionMonitor:
 
     def clear_peaks(self) -> None:
         n = len(self.joints)
-        self.peaks = {"error": np.zeros(n), "stall": np.zeros(n), "hard_stall": np.zeros(n)}
+        # Python floats, updated per joint by the tick (peaks: as arrays)
+        self._peaks = {"error": [0.0] * n, "stall": [0.0] * n, "hard_stall": [0.0] * n}
+
+    @property
+    def peaks(self) -> dict[str, FloatArray]:
+        """{"error", "stall", "hard_stall"}: (n,) arrays of the peaks (fresh copies)."""
+        return {name: np.array(values) for name, values in self._peaks.items()}
 
     def reset(self) -> None:
         """Forget the history (on entering RUNNING: a new start or a resume)."""
@@ -123,33 +129,50 @@ class MotionMonitor:
     ) -> MotionFault | None:
         """One RUNNING tick at sample time t (s): the reference's lead q_ref - q (rad), the
         start logic's status of this tick and the cab's applied command. Real-time path
-        (per joint in Python floats: the same comparisons and differences as on arrays)."""
+        (per joint in Python floats, one loop: the same comparisons and differences as on
+        arrays)."""
         lim = self.limits
-        following = start.phase is StartPhase.FOLLOWING
-        error = [abs(x) for x in floats(lead)]
-        u_abs = [abs(x) for x in floats(u_applied)]
-        waiting = (
-            np.asarray(start.waiting, dtype=bool).tolist() if following else [False] * len(error)
-        )
+        max_error, hard_command = lim.max_error, lim.hard_command
+        leads, u_list = floats(lead), floats(u_applied)
+        if start.phase is StartPhase.FOLLOWING:
+            waiting = np.asarray(start.waiting, dtype=bool).tolist()
+        else:
+            waiting = [False] * len(leads)
         error_for, stall_for, hard_for = [], [], []
-        peak_error, peak_stall, peak_hard = (
-            self.peaks["error"],
-            self.peaks["stall"],
-            self.peaks["hard_stall"],
+        error_since, stall_since, hard_since = (
+            self._error_since,
+            self._stall_since,
+            self._hard_since,
         )
-        for i, (e, stalled, ua) in enumerate(zip(error, waiting, u_abs, strict=True)):
-            ef = _run_length(self._error_since, i, e > lim.max_error, t)
-            sf = _run_length(self._stall_since, i, stalled, t)
-            hf = _run_length(self._hard_since, i, stalled and ua >= lim.hard_command, t)
-            error_for.append(ef)
+        peaks = self._peaks
+        peak_error, peak_stall, peak_hard = peaks["error"], peaks["stall"], peaks["hard_stall"]
+        nan, isnan = math.nan, math.isnan
+        for i, (x, stalled, u) in enumerate(zip(leads, waiting, u_list, strict=True)):
+            e = abs(x)
+            # the runs (their start time, NaN: inactive): error beyond max_error, stalled,
+            # stalled at a hard command
+            if not e > max_error:
+                error_since[i] = nan
+            elif isnan(error_since[i]):
+                error_since[i] = t
+            if not stalled:
+                stall_since[i] = nan
+            elif isnan(stall_since[i]):
+                stall_since[i] = t
+            if not (stalled and abs(u) >= hard_command):
+                hard_since[i] = nan
+            elif isnan(hard_since[i]):
+                hard_since[i] = t
+            sf, hf = t - stall_since[i], t - hard_since[i]
+            error_for.append(t - error_since[i])
             stall_for.append(sf)
             hard_for.append(hf)
             # np.fmax: a NaN (inactive) never replaces a peak
-            if e > peak_error[i] or math.isnan(peak_error[i]):
+            if e > peak_error[i] or isnan(peak_error[i]):
                 peak_error[i] = e
-            if sf > peak_stall[i] or math.isnan(peak_stall[i]):
+            if sf > peak_stall[i] or isnan(peak_stall[i]):
                 peak_stall[i] = sf
-            if hf > peak_hard[i] or math.isnan(peak_hard[i]):
+            if hf > peak_hard[i] or isnan(peak_hard[i]):
                 peak_hard[i] = hf
         j = _first_max_at_least(error_for, lim.error_time)
         if j is not None:
@@ -179,13 +202,3 @@ def _first_max_at_least(values: list[float], limit: float) -> int | None:
         if v >= limit and (best is None or v > values[best]):  # NaN compares False
             best = i
     return best
-
-
-def _run_length(since: list[float], i: int, active: bool, t: float) -> float:
-    """Update ``since[i]`` (the sample time joint i's run began, NaN when inactive) and return
-    how long that run has lasted at t, s (NaN when inactive)."""
-    if not active:
-        since[i] = math.nan
-    elif math.isnan(since[i]):
-        since[i] = t
-    return t - since[i]

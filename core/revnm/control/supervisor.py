@@ -443,6 +443,7 @@ class Supervisor:
         self._streak = 0
         self._armed = False
         self._model_ok = True
+        self._last_state_transition: Transition | None = None  # (handle_state's)
 
     @property
     def state(self) -> State:
@@ -477,19 +478,7 @@ class Supervisor:
             event = StateReceived(event.state.status, event.armed)
         match event:
             case StateReceived(status=status, armed=armed, issues=issues):
-                bits = int(status)  # int arithmetic: an IntFlag operation builds a flag object
-                if bits & _ESTOP_BIT:
-                    return Input.STATE_ESTOP, "", 0
-                if bits & _SENSOR_FAULT_BIT:
-                    return Input.STATE_CAB_FAULT, "", 0
-                if issues:
-                    return Input.SENSOR_FAULT, "; ".join(issues), 0
-                if not bits & _ENABLE_BIT:
-                    return Input.STATE_ENABLE_OFF, "", 0
-                streak = min(streak + 1, self.rearm_count)
-                if armed and streak >= self.rearm_count:
-                    return Input.STATE_ARMED, "", streak
-                return Input.STATE_ARMING, f"{streak}/{self.rearm_count}", streak
+                return self._classify_state(status, armed, issues, streak)
             case Ready():
                 return Input.READY, "", streak
             case StreamStarted(epoch=epoch, previous_epoch=previous):
@@ -520,6 +509,54 @@ class Supervisor:
             case Reset(reason=reason):
                 return Input.RESET, reason, 0
         raise SupervisorError(f"not a supervisor input: {event!r}")
+
+    def _classify_state(
+        self, status: StatusBits, armed: bool, issues: tuple[str, ...], streak: int
+    ) -> tuple[Input, str, int]:
+        """:meth:`_classify` of ``StateReceived(status, armed, issues)``."""
+        bits = int(status)  # int arithmetic: an IntFlag operation builds a flag object
+        if bits & _ESTOP_BIT:
+            return Input.STATE_ESTOP, "", 0
+        if bits & _SENSOR_FAULT_BIT:
+            return Input.STATE_CAB_FAULT, "", 0
+        if issues:
+            return Input.SENSOR_FAULT, "; ".join(issues), 0
+        if not bits & _ENABLE_BIT:
+            return Input.STATE_ENABLE_OFF, "", 0
+        streak = min(streak + 1, self.rearm_count)
+        if armed and streak >= self.rearm_count:
+            return Input.STATE_ARMED, "", streak
+        return Input.STATE_ARMING, f"{streak}/{self.rearm_count}", streak
+
+    def handle_state(
+        self, status: StatusBits, armed: bool, issues: tuple[str, ...] = ()
+    ) -> Transition:
+        """``handle(StateReceived(status, armed, issues))`` without the event object: the
+        loop's call every tick. A transition equal to the last one this method returned is
+        that object again (transitions are immutable: nothing can tell them apart).
+        Real-time path."""
+        kind, detail, streak = self._classify_state(status, armed, issues, self._streak)
+        row = TABLE.get((self._state, kind))
+        if row is None:
+            raise SupervisorError(f"input {kind} is not expected in state {self._state}")
+        previous = self._state
+        self._state, reason = row
+        self._streak = 0 if kind in _RESTART_COUNT else streak
+        self._armed = armed
+        last = self._last_state_transition
+        if (
+            last is not None
+            and last.input is kind
+            and last.previous is previous
+            and last.state is self._state
+            and last.reason is reason
+            and last.detail == detail
+        ):
+            return last
+        self._last_state_transition = transition = Transition(
+            previous, self._state, kind, reason, detail
+        )
+        return transition
 
     def handle(self, event: SupervisorInput) -> Transition:
         """Apply one input; return the transition (log its reason when it changed the state).
