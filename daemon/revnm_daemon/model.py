@@ -130,7 +130,14 @@ class RevnmModel:
         self._s_all = np.zeros(len(self.joints))
         # two state sets in one run (batch 2): the hybrid's measured and reference histories
         n = len(self.joints)
-        self._pair_h = [np.zeros((2, self.features[j]), np.float32) for j in self.joints]
+        # joint i's two rows of h, (2, F_i), are a block of one flat buffer, block after block
+        # (terms_pair_flat: one cast-copy fills every input)
+        self._pair_flat = np.zeros(2 * sum(self.features.values()), np.float32)
+        ends = np.cumsum([2 * self.features[j] for j in self.joints]).tolist()
+        self._pair_h = [
+            self._pair_flat[a:b].reshape(2, self.features[j])
+            for a, b, j in zip([0, *ends[:-1]], ends, self.joints, strict=True)
+        ]
         # the outputs of every joint in one buffer each, (J, 2, ...): joint i's rows are the
         # contiguous block the session writes, and one cast-copy per call reorders them
         self._pair_t_buffer = np.zeros((n, 2, 3), np.float32)
@@ -237,6 +244,14 @@ class RevnmModel:
         S [value per joint] of ``h_a`` and of ``h_b`` (``(T_a, T_b), (S_a, S_b)``; float32
         to float is exact, so the same values), without the float64 copies."""
         self._pair_run(h_a, h_b)
+        return self._pair_t_rows.tolist(), self._pair_s_rows.tolist()
+
+    def terms_pair_flat(self, h: np.ndarray) -> tuple[list[list[list[float]]], list[list[float]]]:
+        """Real-time path. :meth:`terms_pair_floats` of the two state sets given as one array
+        (float64), joint by joint: joint 0's h_a then its h_b, joint 1's h_a then its h_b,
+        ... (2 F_j values per joint, the hybrid's gather order)."""
+        np.copyto(self._pair_flat, h)  # (the cast to the graph's float32, as the row copies)
+        self._run_pair()
         return self._pair_t_rows.tolist(), self._pair_s_rows.tolist()
 
     def _pair_run(self, h_a: Any, h_b: Any) -> None:

@@ -5,6 +5,7 @@ same ring of channel rows."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from revnm.control.estimation import Measurement
 from revnm.control.features import FeatureHistory, FeatureLayout
@@ -69,3 +70,33 @@ def test_the_command_reported_now_is_filed_in_the_period_before() -> None:
     np.testing.assert_array_equal(rows[-2, [3, 9]], u_now)  # u of boom, arm: previous row
     assert np.isnan(rows[-1, [3, 9]]).all()  # not known yet for the newest period
     assert np.isnan(rows[-1, [4, 5, 10, 11, 12, 13]]).all()  # no pressures, no pump
+
+
+def test_a_history_in_a_callers_ring_is_the_history_in_its_own() -> None:
+    """The hybrid keeps its two histories' rings side by side in one buffer (one gather reads
+    both): a history on such a ring holds and gathers what one on its own ring does, and
+    the ring is checked."""
+    layouts = [FeatureLayout.parse(names, JOINTS) for names in NAMES]
+    shape = FeatureHistory.ring_shape(layouts)
+    rings = np.zeros((2, *shape))
+    own = FeatureHistory(layouts, period=0.05)
+    shared = [FeatureHistory(layouts, period=0.05, rows=rings[i]) for i in range(2)]
+    rng_a, rng_b = np.random.default_rng(4), np.random.default_rng(4)
+    for k in range(12):
+        if k == 8:
+            shared[0].reset()
+            own.reset()
+        _push(own, rng_a, k)
+        _push(shared[0], rng_b, k)
+        np.testing.assert_array_equal(rings[0], own._rows)
+        assert np.isnan(rings[1]).all()  # the other history's ring is left alone
+        flat = rings.reshape(-1)
+        for i, index in enumerate(shared[0].gather_index):
+            np.testing.assert_array_equal(flat[index], own.gather(i))
+    for bad in (
+        np.zeros(shape[::-1]),
+        np.zeros(shape, np.float32),
+        np.zeros((shape[0], 40))[:, : shape[1]],
+    ):
+        with pytest.raises(ValueError, match="rows must be"):
+            FeatureHistory(layouts, period=0.05, rows=bad)

@@ -1,5 +1,6 @@
-"""The hybrid's per-tick model call as Python floats (issue 13): terms_pair_floats gives
-terms_pair's values exactly, and runs the session through the same binding as its Python
+"""The hybrid's per-tick model call as Python floats (issue 13): terms_pair_floats and
+terms_pair_flat (the two state sets as one array, joint by joint) give terms_pair's values
+exactly, and runs the session through the same binding as its Python
 wrapper would (the wrapper's per-run checks left out only where they cannot apply)."""
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ def test_terms_pair_floats_are_terms_pairs_values() -> None:
             for _ in range(2)
         )
         (t_a, t_b), (s_a, s_b) = model.terms_pair_floats(h_a, h_b)
+        flat = np.concatenate([np.concatenate((a, b)) for a, b in zip(h_a, h_b, strict=True)])
+        assert model.terms_pair_flat(flat) == ([t_a, t_b], [s_a, s_b])
         t_pair, s_pair = (x.copy() for x in model.terms_pair(h_a, h_b))
         assert all(type(x) is float for rows in (t_a, t_b) for row in rows for x in row)
         assert np.array_equal(np.array([t_a, t_b]), t_pair)

@@ -202,6 +202,9 @@ class FeatureHistory:
     consecutive samples are in (after a reset or a gap): the lags and a full estimator window,
     which is also where a training set's first sample of every run is taken.
     Real-time path: :meth:`push`, :meth:`gather`.
+
+    ``rows``: the ring's buffer, (``ring_shape(layouts)``) float64, C-contiguous (default:
+    its own), for a caller that reads several rings at once (the hybrid's two histories).
     """
 
     def __init__(
@@ -211,6 +214,7 @@ class FeatureHistory:
         period: float,
         window: int = 7,
         degree: int = 2,
+        rows: FloatArray | None = None,
     ) -> None:
         if not layouts:
             raise ValueError("no layouts")
@@ -222,7 +226,13 @@ class FeatureHistory:
         self.period = period
         # one row more than the lags when there are none: the cab's report of the previous
         # period's command goes into the row before the newest
-        self._rows = np.full((max(self.depth, 2), channel_count(n)), np.nan)
+        shape = self.ring_shape(layouts)
+        if rows is None:
+            rows = np.empty(shape)
+        elif rows.shape != shape or rows.dtype != np.float64 or not rows.flags.c_contiguous:
+            raise ValueError(f"rows must be a C-contiguous float64 array of shape {shape}")
+        rows[:] = np.nan
+        self._rows = rows  # (rows: a caller's buffer, e.g. one of two rings side by side)
         self._per = len(JOINT_CHANNELS)
         # the newest h of each layout as one index into the flat ring (the ring is shifted in
         # place, never reallocated): gather is one fancy index (FeatureLayout.gather's)
@@ -239,6 +249,17 @@ class FeatureHistory:
         self._count = 0
         self._needed = max(self.depth, window)
         self._t: float | None = None
+
+    @staticmethod
+    def ring_shape(layouts: Sequence[FeatureLayout]) -> tuple[int, int]:
+        """The shape of the ring of a history of ``layouts`` (its ``rows``)."""
+        depth = max(lay.max_lag for lay in layouts) + 1
+        return max(depth, 2), channel_count(len(layouts[0].joints))
+
+    @property
+    def gather_index(self) -> list[FloatArray]:
+        """Per layout, the indices of its h (at the newest sample) into the flat ring."""
+        return list(self._gather)
 
     def reset(self) -> None:
         self.estimator.reset()

@@ -341,8 +341,14 @@ class HybridController(DeadZoneCompensatedPD):
             if sc.h_lo.size != len(lay.names):
                 raise ModelMismatchError(f"normalisation of {j}.h has {sc.h_lo.size} columns")
         window, degree = int(pre.get("estimator_window", 7)), int(pre.get("estimator_degree", 2))
-        history = FeatureHistory(layouts, period=period, window=window, degree=degree)
-        ref_history = FeatureHistory(layouts, period=period, window=window, degree=degree)
+        # the two histories' rings side by side in one buffer: one gather reads both h
+        rings = np.empty((2, *FeatureHistory.ring_shape(layouts)))
+        history = FeatureHistory(
+            layouts, period=period, window=window, degree=degree, rows=rings[0]
+        )
+        ref_history = FeatureHistory(
+            layouts, period=period, window=window, degree=degree, rows=rings[1]
+        )
         # all checks passed: swap
         self.model = model
         self.form = form
@@ -363,10 +369,26 @@ class HybridController(DeadZoneCompensatedPD):
         self._all_lo, self._all_hi = np.concatenate(self._h_lo), np.concatenate(self._h_hi)
         self._all_rej_lo = np.concatenate(self._h_rej_lo)
         self._all_rej_hi = np.concatenate(self._h_rej_hi)
-        # and twice over, for the measured and the reference history side by side
-        self._pair_lo, self._pair_hi = np.tile(self._all_lo, 2), np.tile(self._all_hi, 2)
-        self._pair_rej_lo = np.tile(self._all_rej_lo, 2)
-        self._pair_rej_hi = np.tile(self._all_rej_hi, 2)
+        # the measured and the reference history's h in one gather, joint by joint (each
+        # joint's measured h, then its reference h: the model's batch-2 input order,
+        # RevnmModel.terms_pair_flat), with the bounds in the same order
+        self._rings = rings.reshape(-1)
+        ring = rings[0].size
+        self._pair_index = np.concatenate(
+            [np.concatenate((g, g + ring)) for g in history.gather_index]
+        )
+        self._pair_lo, self._pair_hi = (
+            np.concatenate([np.tile(b, 2) for b in bounds]) for bounds in (self._h_lo, self._h_hi)
+        )
+        self._pair_rej_lo, self._pair_rej_hi = (
+            np.concatenate([np.tile(b, 2) for b in bounds])
+            for bounds in (self._h_rej_lo, self._h_rej_hi)
+        )
+        ends = np.cumsum([2 * len(lay.names) for lay in layouts]).tolist()
+        self._pair_splits = [
+            (a, a + len(lay.names), b)
+            for a, b, lay in zip([0, *ends[:-1]], ends, layouts, strict=True)
+        ]
         n = len(self.joints)
         self._t_estimator = DerivativeEstimator(2 * n, period=period, window=lim.t_window)
         self.reset()
@@ -546,18 +568,20 @@ class HybridController(DeadZoneCompensatedPD):
         run instead of two); else None for it (the caller predicts it). Results and faults
         are those of one run each, in the same order. Real-time path."""
         model = self.model
-        # (the floats form when the model has it: the same values without float64 copies)
-        pair = getattr(model, "terms_pair_floats", None) or getattr(model, "terms_pair", None)
-        if pair is None or not on_reference:
+        # the flat floats form when the model has it (the same values, one input copy and no
+        # float64 output copies), else the pair of lists of h
+        flat = getattr(model, "terms_pair_flat", None)
+        pair = None if flat is not None else getattr(model, "terms_pair", None)
+        if (flat is None and pair is None) or not on_reference:
             return (*self._predict(self.history), None)
-        hs, hs_ref = self._pair_inputs()
+        hs, hs_ref, both = self._pair_inputs()
         if hs_ref is None:  # an input's fault: found and named as _predict finds it
             return (*self._predict(self.history), None)
         mark = self.stage_timer
         if mark is not None:
             mark("features")
         try:
-            t_pair, s_pair = pair(hs, hs_ref)
+            t_pair, s_pair = flat(both) if flat is not None else pair(hs, hs_ref)
         except Exception as exc:  # any model error: PD answers, the tick goes on
             return None, f"model error: {type(exc).__name__}: {exc}", None
         if mark is not None:
@@ -567,21 +591,19 @@ class HybridController(DeadZoneCompensatedPD):
         (t, t_ref), (s, s_ref) = t_pair, s_pair
         return (*self._state(self.history, t, s), self._state(self.ref_history, t_ref, s_ref))
 
-    def _pair_inputs(self) -> tuple[list[FloatArray], list[FloatArray] | None]:
+    def _pair_inputs(self) -> tuple[list[FloatArray], list[FloatArray] | None, FloatArray]:
         """:meth:`_model_inputs` of the measured and the reference history, both checked and
-        clipped in one pass (their h side by side); (_, None) when an input is unusable.
-        Real-time path."""
-        h, splits = self.history.gather_all()
-        both = np.concatenate((h, self.ref_history.gather_all()[0]))
+        clipped in one pass: one gather from their rings, joint by joint (each joint's
+        measured h, then its reference h); (_, None, _) when an input is unusable. Also that
+        array as gathered (the model's flat input, ``terms_pair_flat``). Real-time path."""
+        both = self._rings[self._pair_index]  # a fresh array
         inside = (both >= self._pair_rej_lo) & (both <= self._pair_rej_hi)  # NaN fails
         if np.count_nonzero(inside) != inside.size:
-            return [], None
-        clipped = np.minimum(np.maximum(both, self._pair_lo), self._pair_hi)  # = clip
-        width = h.size
-        return (
-            [clipped[a:b] for a, b in splits],
-            [clipped[width + a : width + b] for a, b in splits],
-        )
+            return [], None, both
+        np.maximum(both, self._pair_lo, out=both)  # = clip
+        np.minimum(both, self._pair_hi, out=both)
+        splits = self._pair_splits
+        return [both[a:m] for a, m, _ in splits], [both[m:b] for _, m, b in splits], both
 
     def _inversion(self, ref: Reference, m: Measurement) -> tuple[list[float], str | None]:
         """u_inv per joint (valve units) and None, or zeros and the fault's reason.
