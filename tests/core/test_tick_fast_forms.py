@@ -1,9 +1,11 @@
 """The tick's scalar and fast forms (issue 13) decide exactly as the forms they replace:
 the limiter's inlined clips as numpy's minimum / maximum (NaN, infinities, signed zeros),
-the supervisor's handle_state as handle(StateReceived(...)) on any sequence of inputs."""
+the supervisor's handle_state as handle(StateReceived(...)) on any sequence of inputs, a
+reference's floats as its arrays' values."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -23,6 +25,12 @@ from revnm.control.supervisor import (
     Supervisor,
     SupervisorError,
     TaskFinished,
+)
+from revnm.control.trajectory import (
+    ApproachLimits,
+    sample_time_scaled,
+    task_from_config,
+    with_approach,
 )
 from revnm.kinematics import Kinematics
 from revnm.machine import load_machine
@@ -103,3 +111,29 @@ def test_handle_state_is_handle_of_a_state_received(inputs: list, rearm: int) ->
             slow.model_ok,
             slow.command_mode(),
         )
+
+
+def test_a_references_floats_are_its_arrays_values_and_derived_ones_have_none() -> None:
+    """Reference.as_floats (what the tick reads instead of converting the arrays again)."""
+    tasks = [
+        {"kind": "circle", "preset": "simulation", "laps": 1},
+        {"kind": "line", "start": [6.0, 1.0], "end": [7.0, 0.5], "duration": 4.0},
+        {
+            "kind": "joint_spline",
+            "waypoints": [
+                {"t": 0.0, "q": {"boom": 0.1, "arm": -1.6}},
+                {"t": 3.0, "q": {"boom": 0.3, "arm": -1.4}},
+            ],
+        },
+    ]
+    for config in tasks:
+        task = task_from_config(config, KIN)
+        plan = with_approach(KIN, task, np.array([0.0, -1.7]), ApproachLimits.default(2))
+        for t in np.linspace(0.0, plan.duration + 1.0, 37):
+            for rate, rate_dot in ((1.0, 0.0), (0.6, 0.3)):
+                ref = sample_time_scaled(plan, float(t), rate, rate_dot)
+                assert ref.as_floats == [a.tolist() for a in (ref.q, ref.qd, ref.qdd, ref.qddd)]
+                assert all(type(x) is float for row in ref.as_floats for x in row)
+            assert plan.sample(float(t)).as_floats is not None
+            assert ref.time_scaled(0.5).as_floats is None
+            assert dataclasses.replace(ref, q=ref.q + 1.0).as_floats is None

@@ -435,8 +435,9 @@ class HybridController(DeadZoneCompensatedPD):
         m = measurement
         parts, v = self._pd_parts(reference, m)
         notes: list[str] = []
-        residual = self._observe(m, dt, notes)
-        inversion, fault = self._inversion(reference, m)
+        q = _floats(m.q)  # (once: for the observer and the inversion)
+        residual = self._observe(m, q, dt, notes)
+        inversion, fault = self._inversion(reference, m, q)
         fault_flag = self._no_fault
         reported = None
         if fault is not None:
@@ -465,15 +466,16 @@ class HybridController(DeadZoneCompensatedPD):
             notes=tuple(notes),
         )
 
-    def _observe(self, m: Measurement, dt: float, notes: list[str]) -> list[float]:
-        """The residual of last tick's one-period prediction of q (rad); NaN when there is
-        none (no prediction, or the tick is not one period after it). Real-time path."""
+    def _observe(self, m: Measurement, q: list[float], dt: float, notes: list[str]) -> list[float]:
+        """The residual of last tick's one-period prediction of q (rad; ``q``: ``m.q`` as
+        floats); NaN when there is none (no prediction, or the tick is not one period after
+        it). Real-time path."""
         lim = self.limits
         n = len(self.joints)
         if abs(dt - self.model_period) > 0.25 * self.model_period:
             residual = [math.nan] * n
         else:
-            residual = [a - b for a, b in zip(_floats(m.q), self._predicted_q, strict=True)]
+            residual = [a - b for a, b in zip(q, self._predicted_q, strict=True)]
         self._predicted_q = [math.nan] * n
         alpha = min(1.0, dt / lim.observer_time)
         means = self._residual_mean
@@ -605,9 +607,11 @@ class HybridController(DeadZoneCompensatedPD):
         splits = self._pair_splits
         return [both[a:m] for a, m, _ in splits], [both[m:b] for _, m, b in splits], both
 
-    def _inversion(self, ref: Reference, m: Measurement) -> tuple[list[float], str | None]:
-        """u_inv per joint (valve units) and None, or zeros and the fault's reason.
-        Real-time path (floats: see :meth:`update`)."""
+    def _inversion(
+        self, ref: Reference, m: Measurement, q: list[float]
+    ) -> tuple[list[float], str | None]:
+        """u_inv per joint (valve units) and None, or zeros and the fault's reason (``q``:
+        ``m.q`` as floats). Real-time path (floats: see :meth:`update`)."""
         n = len(self.joints)
         zero = [0.0] * n
         lim = self.limits
@@ -615,8 +619,11 @@ class HybridController(DeadZoneCompensatedPD):
             self.stage_timer("controller")
         self.history.push(m)
         on_reference = lim.h_source == "reference"
-        # the reference per joint as floats: q, qd, qdd, qddd
-        rq, rqd, rqdd, rqddd = _floats(ref.q), _floats(ref.qd), _floats(ref.qdd), _floats(ref.qddd)
+        # the reference per joint as floats: q, qd, qdd, qddd (made with it when it was)
+        f = ref.as_floats
+        if f is None:
+            f = _floats(ref.q), _floats(ref.qd), _floats(ref.qdd), _floats(ref.qddd)
+        rq, rqd, rqdd, rqddd = f
         if on_reference and lim.preview > 0.0:
             rq, rqd, rqdd = _ahead(rq, rqd, rqdd, rqddd, lim.preview)
         if on_reference:  # the model along the reference: x1 = q_ref, the rest as measured
@@ -640,7 +647,6 @@ class HybridController(DeadZoneCompensatedPD):
         if fault is not None:
             return zero, fault
         per_period = self.form == "discrete"
-        q = _floats(m.q)
         if per_period:
             self._predicted_q = [a + b for a, b in zip(q, state[4], strict=True)]
         else:

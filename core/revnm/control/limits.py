@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from revnm.config import Section
+from revnm.control._floats import floats
 from revnm.kinematics import Kinematics
 from revnm.machine import MachineDescription
 
@@ -178,7 +179,7 @@ class CommandLimiter:
         arithmetic, and the clips as numpy's minimum / maximum decide, NaN and signed zeros
         included), without a dozen numpy calls on 2-element arrays."""
         requested = np.array(u, dtype=float)  # a copy: the result must not change later
-        y = self.kin.piston_positions(np.asarray(q, dtype=float).tolist())
+        y = self.kin.piston_positions(floats(q))
         max_abs = self.max_abs
         step = self.max_rate * min(max(dt, 0.0), self.period)
         out, invalid, scales, saturated, rate_limited = [], [], [], [], []

@@ -421,14 +421,16 @@ class ControlLoop:
         if not was_running:
             self._enter_running(m)
         assert self.plan is not None  # made on entering RUNNING
-        # where the reference stands now (floats: what start logic and monitor compare)
+        # where the reference stands now (floats: what start logic and monitor compare; the
+        # measurement's floats made once, for them and the limiter)
         q_ref = floats(self._q_ref(self.clock.tau))
-        lead = [a - b for a, b in zip(q_ref, floats(m.q), strict=True)]
-        start = self.start_logic.update(m.t, m.u_applied, m.qd, lead)
+        q, u_applied = floats(m.q), floats(m.u_applied)
+        lead = [a - b for a, b in zip(q_ref, q, strict=True)]
+        start = self.start_logic.update(m.t, u_applied, floats(m.qd), lead)
         stopped = (
             StartTimeout(start.time_in_phase)
             if start.timed_out
-            else self.motion_monitor.update(m.t, lead, start, m.u_applied)
+            else self.motion_monitor.update(m.t, lead, start, u_applied)
         )
         if stopped is not None:  # the machine does not move as commanded: a latched fault
             transitions.append(sup.handle(stopped))
@@ -438,7 +440,9 @@ class ControlLoop:
 
         tau = self.clock.update(m.t, start.clock_cap)
         reference = sample_time_scaled(self.plan, tau, self.clock.rate, self.clock.rate_dot)
-        self._last_ref = (self.plan, tau, reference.q)  # the next tick's lead starts here
+        # the next tick's lead starts here (as floats when the reference has them)
+        f = reference.as_floats
+        self._last_ref = (self.plan, tau, reference.q if f is None else f[0])
         if mark is not None:
             mark("reference")
         output = self.controller.update(reference, m, dt, hold_integrators=start.hold_integrators)
@@ -446,7 +450,7 @@ class ControlLoop:
             mark("controller")
         if output.fault is not None:
             transitions.append(sup.handle(ModelFault(output.fault)))
-        limited = self.limiter.apply(output.u, m.q, dt)
+        limited = self.limiter.apply(output.u, q, dt)
         if np.count_nonzero(limited.invalid):  # (ndarray.any: a Python-level wrapper)
             transitions.append(sup.handle(ModelFault("controller output not finite")))
         if tau >= self._duration():

@@ -113,6 +113,11 @@ class Reference:
     qddd: FloatArray
     p: FloatArray | None = None
     pd: FloatArray | None = None
+    as_floats: list[list[float]] | None = field(default=None, init=False, repr=False, compare=False)
+    """q, qd, qdd, qddd as lists of Python floats (their arrays' tolist), when the reference
+    was made by this module's real-time path (None otherwise: ``floats(ref.q)`` then);
+    never changed once made. A derived reference (``dataclasses.replace``, :meth:`time_scaled`)
+    has None."""
 
     @classmethod
     def at_rest(cls, q: FloatArray, p: FloatArray | None = None) -> Reference:
@@ -201,7 +206,10 @@ def _reference(f: Sample) -> Reference:
     else:
         both = np.array((p, pd))
         tip = (both[0], both[1])
-    return Reference(joint[0], joint[1], joint[2], joint[3], *tip)
+    ref = Reference(joint[0], joint[1], joint[2], joint[3], *tip)
+    # the joint rows as floats, from the array (so exactly its values, whatever f held)
+    object.__setattr__(ref, "as_floats", joint.tolist())
+    return ref
 
 
 def sample_time_scaled(traj: Trajectory, t: float, rate: float, rate_dot: float) -> Reference:
