@@ -168,7 +168,11 @@ class SensorChecker:
             ok = ok and self._q_low_f[i] <= qi <= self._q_high_f[i] and -bound <= ui <= bound
             ok = ok and (q_last is None or abs(qi - q_last[i]) <= step)
         if ok and m.pressures is not None:
-            ok = all(math.isnan(v) or p_lo <= v <= p_hi for v in m.pressures.ravel().tolist())
+            isnan = math.isnan
+            for v in m.pressures.ravel().tolist():  # (a loop: no generator frame per value)
+                if not (p_lo <= v <= p_hi or isnan(v)):  # NaN: a joint without sensors
+                    ok = False
+                    break
         if ok and m.supply_pressure is not None:
             ok = p_lo <= m.supply_pressure <= p_hi
         if ok and m.displacement is not None:

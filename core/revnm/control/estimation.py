@@ -150,18 +150,19 @@ class DerivativeEstimator:
     def estimate(self, t: float, q: FloatArray | list[float]) -> FloatArray:
         """:meth:`update` as one (2, n) array, rows qd and qdd (a caller that wants floats
         takes both with one ``tolist``). Real-time path."""
-        t = float(t)
+        if type(t) is not float:
+            t = float(t)
         times = self._t
         count = self._count
+        run = 1
         if count:
             step = t - times[-1]
             if not 0.0 < step <= self.max_gap:
                 count = 0
-        # the grid test of the newest interval only: the older ones were tested on arrival
-        if count and abs(step - self.period) <= 0.01 * self.period:
-            self._uniform_run += 1
-        else:
-            self._uniform_run = 1
+            # the grid test of the newest interval only: the older ones were tested on arrival
+            elif abs(step - self.period) <= 0.01 * self.period:
+                run = self._uniform_run + 1
+        self._uniform_run = run
         # shift the history by one (window is small: a copy is cheaper than index juggling)
         del times[0]
         times.append(t)
@@ -169,10 +170,11 @@ class DerivativeEstimator:
         history[:-1] = history[1:]
         history[-1] = q
         window = self.window
-        self._count = k = min(count + 1, window)
+        k = count + 1 if count < window else window
+        self._count = k
         if k < 2:
             return np.zeros((2, self.n_joints))
-        if self._uniform_run >= k:  # the last k samples on the grid
+        if run >= k:  # the last k samples on the grid
             w = self._uniform[k]
         else:  # a lost sample: fit on the actual times
             w = _weights(np.array(times[-k:]) - t, min(self.degree, k - 1))
@@ -236,13 +238,18 @@ class MeasurementFilter:
     def update_from_state(self, state: StateMessage) -> Measurement:
         """One sample from an accepted state message. Real-time path."""
         joints = self.joints
-        # angles and commands as the rows (views) of one array: one build instead of two
-        q, u = np.array(([state.q[j] for j in joints], [state.u[j] for j in joints]), float)
-        pressures = None
-        if state.p is not None:
-            p = state.p
-            # plain tuples: numpy reads a NamedTuple through the slow sequence protocol
-            pressures = np.array([tuple(p.get(j, _NO_PRESSURE)) for j in joints], dtype=float)
+        n = len(joints)
+        sq, su, p = state.q, state.u, state.p
+        # angles, commands and pressures (cap, rod per joint) as views of one array built from
+        # one flat list of floats: one build instead of two, no nested sequences to read
+        values = [sq[j] for j in joints]
+        values += [su[j] for j in joints]
+        if p is not None:
+            for j in joints:
+                values += p.get(j, _NO_PRESSURE)
+        flat = np.array(values, dtype=float)
+        q, u = flat[:n], flat[n : 2 * n]
+        pressures = None if p is None else flat[2 * n :].reshape(n, 2)
         supply = displacement = None
         if state.pump is not None:
             supply, displacement = float(state.pump.p), float(state.pump.disp)

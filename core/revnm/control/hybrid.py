@@ -450,19 +450,26 @@ class HybridController(DeadZoneCompensatedPD):
             self._in_fault = True
         else:
             self._in_fault = False
-        parts["inversion"] = np.array(inversion)
+        parts["inversion"] = None  # (its place among the components; the array below)
         v = [a + b for a, b in zip(v, inversion, strict=True)]
         v = self._integrated(v, parts, reference, m, dt, hold_integrators)
-        residual = np.array(residual)
+        residual_array = None
         if self.observer is not None:  # the model's unpredicted rate, fed back (damping.py)
-            parts["disturbance"] = w = self.direction * self.observer.update(residual, dt)
+            residual_array = np.array(residual)
+            parts["disturbance"] = w = self.direction * self.observer.update(residual_array, dt)
             v = [a + b for a, b in zip(v, w.tolist(), strict=True)]
         u = self._damped(self._output(v, parts), parts, m, dt)
+        # the arrays the tick hands on as the rows (views) of one: one build instead of three
+        rows = np.array((inversion, residual, u))
+        parts["inversion"] = rows[0]
         return ControlOutput(
-            np.array(u),
+            rows[2],
             parts,
             reported,
-            observations={"model_residual": residual, "model_fault": fault_flag},
+            observations={
+                "model_residual": rows[1] if residual_array is None else residual_array,
+                "model_fault": fault_flag,
+            },
             notes=tuple(notes),
         )
 
