@@ -288,3 +288,25 @@ def test_the_damped_hybrid_is_compared_with_the_damped_pd_comp() -> None:
     assert ratios[0] == ["0.50", "0.50"] and ratios[2] == ["0.75", "0.75"]
     assert "hybrid / PD-comp over 1 of 1 paths: path largest 0.50" in md
     assert "hybrid / PD-comp, both with damping, over 1 of 1 paths: path largest 0.75" in md
+
+
+def test_the_contour_variants_are_a_third_pair_after_the_damped_one() -> None:
+    damping = {"pressure_gain": 0.1}
+    contour = {**damping, "contour_gain": {"boom": 0.5, "arm": 0.0}, "contour_ki": 0.0}
+    specs = [ev.ControllerSpec("hyb_c", {"kind": "hybrid", **contour}),
+             ev.ControllerSpec("pdc_d", {"kind": "pd_compensated", **damping}),
+             ev.ControllerSpec("pdc_c", {"kind": "pd_compensated", **contour}),
+             ev.ControllerSpec("hyb_d", {"kind": "hybrid", **damping}),
+             ev.ControllerSpec("hyb_off", {"kind": "hybrid", "contour_gain": 0.0})]  # fmt: skip
+    assert [s.options for s in specs] == [("damping", "contour"), ("damping",),
+                                          ("damping", "contour"), ("damping",), ()]  # fmt: skip
+    assert specs[0].label == "Hybrid controller + damping + contour"
+    values = {"hyb_c": 0.009, "pdc_d": 0.016, "pdc_c": 0.012, "hyb_d": 0.012, "hyb_off": 0.02}
+    md = ev.table_markdown([fake_result(n, "grading", 0, v) for n, v in values.items()], specs)
+    rows = [line for line in md.splitlines() if line.startswith("| grading |")]
+    assert [r.split("|")[2].strip().split("`")[1] for r in rows] == [
+        "hyb_off", "hyb_d", "pdc_d", "hyb_c", "pdc_c"]  # fmt: skip
+    ratios = [[c.strip() for c in r.split("|")[-3:-1]] for r in rows]
+    assert ratios[1] == ["0.75", "0.75"] and ratios[3] == ["0.75", "0.75"]
+    assert ratios[0] == ["", ""]  # no PD-comp without options ran: no pair
+    assert "hybrid / PD-comp, both with damping and contour, over 1 of 1 paths" in md

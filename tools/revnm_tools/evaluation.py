@@ -416,11 +416,9 @@ class ControllerSpec:
     def kind(self) -> str:
         return str(self.controller["kind"])
 
-    @property
-    def damped(self) -> bool:
-        """Whether the section turns a damping option on (:mod:`revnm.control.damping`): a
-        positive ``pressure_gain`` or ``disturbance_gain`` (one number or per joint)."""
-        for key in ("pressure_gain", "disturbance_gain"):
+    def _positive(self, *keys: str) -> bool:
+        """Whether any of ``keys`` (one number or per joint) is positive in the section."""
+        for key in keys:
             value = self.controller.get(key, 0.0)
             values = value.values() if isinstance(value, Mapping) else [value]
             if any(float(v) > 0.0 for v in values):
@@ -428,9 +426,22 @@ class ControllerSpec:
         return False
 
     @property
+    def damped(self) -> bool:
+        """Whether the section turns a damping option on (:mod:`revnm.control.damping`): a
+        positive ``pressure_gain`` or ``disturbance_gain``."""
+        return self._positive("pressure_gain", "disturbance_gain")
+
+    @property
+    def options(self) -> tuple[str, ...]:
+        """The options beyond the paper the section turns on, in :data:`OPTIONS` order:
+        ``damping`` (:attr:`damped`), ``contour`` (:mod:`revnm.control.contour`: a positive
+        ``contour_gain`` or ``contour_ki``). Table 2 compares controllers with equal options."""
+        on = {"damping": self.damped, "contour": self._positive("contour_gain", "contour_ki")}
+        return tuple(o for o in OPTIONS if on[o])
+
+    @property
     def label(self) -> str:
-        label = LABELS.get(self.kind, self.name)
-        return f"{label} + damping" if self.damped else label
+        return " + ".join([LABELS.get(self.kind, self.name), *self.options])
 
 
 def load_controller(name_or_path: str, tuned_dir: Path = TUNED_DIR) -> ControllerSpec:
@@ -978,12 +989,19 @@ SET_TITLES: dict[str, str] = {
 }
 
 
+OPTIONS = ("damping", "contour")
+"""The options beyond the paper (:attr:`ControllerSpec.options`), in the order they are named."""
+
+
 def _order(specs: Sequence[ControllerSpec]) -> list[ControllerSpec]:
-    """Table 2's column order (hybrid, PD with compensation, manufacturer PD), the undamped
-    ones first, then the same with damping."""
-    return sorted(
-        specs, key=lambda c: (c.damped, list(LABELS).index(c.kind) if c.kind in LABELS else 9)
-    )
+    """Table 2's column order (hybrid, PD with compensation, manufacturer PD), the paper's
+    controllers first, then the same with damping, then with damping and contour feedback."""
+
+    def key(c: ControllerSpec) -> tuple[int, tuple[int, ...], int]:
+        kind = list(LABELS).index(c.kind) if c.kind in LABELS else 9
+        return len(c.options), tuple(OPTIONS.index(o) for o in c.options), kind
+
+    return sorted(specs, key=key)
 
 
 def aggregate(results: Sequence[RunResult]) -> list[dict[str, Any]]:
@@ -1032,12 +1050,15 @@ def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]
     path x controller with the eq 33 RMSEs (cm) and the path error's power in each band of
     :data:`revnm_tools.metrics.BANDS` (cm^2), each the mean over the HIL seeds and, with
     more than one seed, (min-max) over them; on the hybrid row the ratios hybrid / PD with
-    compensation of the mean path and trajectory RMSEs, when both ran (a damped hybrid against
-    the damped PD-comp: what the model buys apart from what damping buys)."""
+    compensation of the mean path and trajectory RMSEs, when both ran with the same options
+    (a damped hybrid against the damped PD-comp: what the model buys apart from what damping
+    buys)."""
     order = _order(specs)
-    by_kind = {(c.kind, c.damped): c.name for c in order}
+    by_kind = {(c.kind, c.options): c.name for c in order}
     pairs = [
-        d for d in (False, True) if ("hybrid", d) in by_kind and ("pd_compensated", d) in by_kind
+        o
+        for o in dict.fromkeys(c.options for c in order)
+        if ("hybrid", o) in by_kind and ("pd_compensated", o) in by_kind
     ]
     ratio = bool(pairs)
     stats = {(a["faults"], a["path"], a["controller"]): a for a in aggregate(results)}
@@ -1075,8 +1096,8 @@ def table_markdown(results: Sequence[RunResult], specs: Sequence[ControllerSpec]
                     row.append(_cell(st["trajectory"], 100.0, ".2f", spread))
                     row += [_cell(st[f"power {b}"], 1.0, ".3g", spread) for b in BANDS]
                     if ratio:
-                        row += [_ratio(stats, fault, path, by_kind, m, c.damped)
-                                if c.kind == "hybrid" and c.damped in pairs else ""
+                        row += [_ratio(stats, fault, path, by_kind, m, c.options)
+                                if c.kind == "hybrid" and c.options in pairs else ""
                                 for m in ("path", "trajectory")]  # fmt: skip
                     lines.append("| " + " | ".join(row) + " |")
             if ratio:
@@ -1090,23 +1111,24 @@ def _ratio_summary(
     stats: Mapping[tuple[str, str, str], Mapping[str, Any]],
     fault: str,
     paths: Sequence[str],
-    by_kind: Mapping[tuple[str, bool], str],
-    damped: bool = False,
+    by_kind: Mapping[tuple[str, tuple[str, ...]], str],
+    options: tuple[str, ...] = (),
 ) -> str:
     """One line under a set's table: the largest and the mean hybrid / PD-comp ratio over its
-    paths (path and trajectory), so "on every path" reads off the largest; ``damped``: of the
-    damped pair."""
+    paths (path and trajectory), so "on every path" reads off the largest; ``options``: of the
+    pair with those options."""
     parts = []
     for metric in ("path", "trajectory"):
-        ratios = {p: _ratio(stats, fault, p, by_kind, metric, damped) for p in paths}
+        ratios = {p: _ratio(stats, fault, p, by_kind, metric, options) for p in paths}
         known = {p: float(v) for p, v in ratios.items() if v != "--"}
         if not known:
             continue
         worst = max(known, key=known.__getitem__)
         parts.append(f"{metric} largest {known[worst]:.2f} ({worst}), mean "
                      f"{np.mean(list(known.values())):.2f}")  # fmt: skip
-    n = sum(1 for p in paths if _ratio(stats, fault, p, by_kind, "path", damped) != "--")
-    pair = "hybrid / PD-comp, both with damping," if damped else "hybrid / PD-comp"
+    n = sum(1 for p in paths if _ratio(stats, fault, p, by_kind, "path", options) != "--")
+    both = f", both with {' and '.join(options)}," if options else ""
+    pair = f"hybrid / PD-comp{both}"
     return f"{pair} over {n} of {len(paths)} paths: " + "; ".join(parts or ["--"])
 
 
@@ -1114,13 +1136,13 @@ def _ratio(
     stats: Mapping[tuple[str, str, str], Mapping[str, Any]],
     fault: str,
     path: str,
-    by_kind: Mapping[tuple[str, bool], str],
+    by_kind: Mapping[tuple[str, tuple[str, ...]], str],
     metric: str,
-    damped: bool = False,
+    options: tuple[str, ...] = (),
 ) -> str:
-    """hybrid / PD-comp (both ``damped`` or both not) of the means of ``metric`` on one path
-    ("--" when one has none)."""
-    h_name, pc_name = by_kind.get(("hybrid", damped)), by_kind.get(("pd_compensated", damped))
+    """hybrid / PD-comp (both with ``options``) of the means of ``metric`` on one path ("--"
+    when one has none)."""
+    h_name, pc_name = by_kind.get(("hybrid", options)), by_kind.get(("pd_compensated", options))
     h = (stats.get((fault, path, h_name)) or {}).get("stats", {}).get(metric)
     pc = (stats.get((fault, path, pc_name)) or {}).get("stats", {}).get(metric)
     return f"{h['mean'] / pc['mean']:.2f}" if h and pc and pc["mean"] > 0 else "--"
