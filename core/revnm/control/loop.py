@@ -192,6 +192,8 @@ RECORD_FIELDS = (
 def joint_floats(values: Any, n: int) -> list[float]:
     """The first ``n`` of per-joint ``values`` as Python floats (the values of numpy arrays
     of any float type); fewer than ``n`` raise ValueError."""
+    if type(values) is np.ndarray and values.shape == (n,) and values.dtype is _FLOAT64:
+        return values.tolist()  # (the common case: n float64 values)
     array = np.asarray(values)
     out = array.tolist()[:n]
     if array.dtype != np.float64:  # (float64's tolist gives Python floats already)
@@ -201,6 +203,7 @@ def joint_floats(values: Any, n: int) -> list[float]:
     return out
 
 
+_FLOAT64 = np.dtype(np.float64)
 _KEY_CACHE: dict[tuple[str, tuple[str, ...]], tuple[str, ...]] = {}
 
 
