@@ -4,6 +4,7 @@ anything else they return None, and the decoder's full path decides as it always
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import msgpack
@@ -16,6 +17,7 @@ from revnm.protocol import (
     SEQ_MAX,
     CommandMessage,
     DecodeError,
+    DecodeReason,
     InvalidMessageError,
     StateMessage,
     codec,
@@ -220,3 +222,99 @@ def test_a_stream_state_takes_the_one_pass_form_and_bad_ones_do_not() -> None:
     with pytest.raises(DecodeError) as info:
         codec._message_from_wire({**wire, "p": None})
     assert info.value.detail == "p is nil"
+
+
+def _full_decode(body: bytes) -> object:
+    """What decode made of ``body`` before the one-pass forms (the hooked full path)."""
+    original = codec._quick_decode
+    codec._quick_decode = lambda body: None  # type: ignore[assignment]
+    try:
+        return _decoded_bytes(body)
+    finally:
+        codec._quick_decode = original  # type: ignore[assignment]
+
+
+def _decoded_bytes(body: bytes) -> object:
+    try:
+        return decode(body)
+    except DecodeError as error:
+        return ("dropped", error.reason, error.detail)
+
+
+@FAST
+@given(wire=state_wires())
+def test_decode_decides_every_packed_state_as_its_full_path_does(wire: dict) -> None:
+    try:
+        body = msgpack.packb(wire, use_bin_type=True)
+    except (OverflowError, TypeError, ValueError):
+        return  # (not packable: ints beyond 64 bits)
+    assert _decoded_bytes(body) == _full_decode(body)
+
+
+def _raw_map(pairs: list[tuple[bytes, bytes]]) -> bytes:
+    """A msgpack map of already packed (key, value) pairs, repeated keys allowed."""
+    assert len(pairs) < 16
+    return bytes([0x80 | len(pairs)]) + b"".join(k + v for k, v in pairs)
+
+
+def _state_pairs(**replace: bytes) -> list[tuple[bytes, bytes]]:
+    pack = msgpack.packb
+    fields = {
+        "v": pack(1),
+        "type": pack("state"),
+        "epoch": pack(7),
+        "seq": pack(3),
+        "t": pack(0.15),
+        "q": pack({"boom": 0.1, "arm": -1.7}),
+        "u": pack({"boom": 0.0, "arm": 0.25}),
+        "status": pack(1),
+        "p": pack({"boom": [8e6, 6e6], "arm": [7e6, 5e6]}),
+        "pump": pack({"p": 2.5e7, "disp": 0.5}),
+    }
+    fields.update(replace)
+    return [(pack(k), v) for k, v in fields.items()]
+
+
+def test_what_only_the_hooks_see_is_still_refused() -> None:
+    """Repeated keys at any depth, a NaN in a key no check reads, a non-canonical encoding:
+    the hook-free form takes none of them, the full path decides as before."""
+    pack = msgpack.packb
+    good = _raw_map(_state_pairs())
+    quick = codec._quick_decode(good)  # the canonical datagram takes the hook-free form
+    assert isinstance(quick, StateMessage) and quick == _full_decode(good) == decode(good)
+    repeated_top = _raw_map([*_state_pairs(), (pack("seq"), pack(4))])
+    repeated_q = _raw_map(
+        _state_pairs(
+            q=b"\x83"
+            + pack("boom")
+            + pack(0.1)
+            + pack("arm")
+            + pack(-1.7)
+            + pack("boom")
+            + pack(0.2)
+        )
+    )
+    repeated_pump = _raw_map(
+        _state_pairs(
+            pump=b"\x83"
+            + pack("p")
+            + pack(2.5e7)
+            + pack("disp")
+            + pack(0.5)
+            + pack("p")
+            + pack(1.0)
+        )
+    )
+    for body in (repeated_top, repeated_q, repeated_pump):
+        result = _decoded_bytes(body)
+        assert result == _full_decode(body)
+        assert result[:2] == ("dropped", DecodeReason.DUPLICATE_KEY)
+    nan_in_pump = _raw_map(_state_pairs(pump=pack({"p": 2.5e7, "disp": 0.5, "x": float("nan")})))
+    result = _decoded_bytes(nan_in_pump)
+    assert result == _full_decode(nan_in_pump) and result[1] is DecodeReason.NON_FINITE
+    float32_t = _raw_map(_state_pairs(t=b"\xca" + struct.pack(">f", 0.25)))
+    accepted = _decoded_bytes(float32_t)
+    assert isinstance(accepted, StateMessage) and accepted.t == 0.25
+    assert accepted == _full_decode(float32_t)
+    trailing = good + b"\x00"
+    assert _decoded_bytes(trailing) == ("dropped", DecodeReason.TRAILING_BYTES, "")

@@ -50,6 +50,8 @@ _UNPACK_LIMITS: Final = {
 _STATE: Final = "state"
 _STATE_KEYS: Final = frozenset(("v", "type", "epoch", "seq", "t", "q", "u", "status", "p", "pump"))
 _COMMAND: Final = "command"
+# what follows the map header in a state of the canonical form (encode's key order)
+_STATE_PREFIX: Final = b"".join(msgpack.packb(x) for x in ("v", 1, "type", _STATE))
 
 
 class _ExtTypeRefusedError(Exception):
@@ -309,7 +311,7 @@ def _quick_state(wire: dict[Any, Any]) -> StateMessage | None:
     p, pump = get("p"), get("pump")
     if (p is None and "p" in wire) or (pump is None and "pump" in wire):
         return None  # an explicit nil: the full path names it
-    if type(pump) is dict:
+    if type(pump) is dict and len(pump) == 2:  # (p and disp only: nothing left unchecked)
         pump = (pump.get("p"), pump.get("disp"))  # (a missing one fails the float check)
     elif pump is not None:
         return None
@@ -375,4 +377,36 @@ def decode(data: bytes | bytearray | memoryview, key: bytes | bytearray | None =
         body, tag = datagram[:-TAG_BYTES], datagram[-TAG_BYTES:]
         if not hmac.compare_digest(tag, _tag(checked_key, body)):
             raise DecodeError(DecodeReason.BAD_TAG)
-    return _message_from_wire(_unpack(body))
+    return _quick_decode(body) or _message_from_wire(_unpack(body))
+
+
+def _quick_decode(body: bytes) -> StateMessage | None:
+    """The state in `body` without the unpacker's hooks, or None: then the full path decides.
+
+    Real-time path (the tick's datagram, issue 13). Taken only when every rule the hooks and
+    the message checks enforce is seen to hold here: the map is a state's keys only and
+    :func:`_quick_state` checks every value in it (exact types, finite floats, known joint
+    names, a pump of p and disp only), and packing the result again gives `body` byte for
+    byte, which no map with a repeated key can (the unpacked map has fewer entries). So a
+    datagram from an encoder of the canonical form (this module's, the HIL's) is accepted
+    here, and anything else, valid or not, takes the full path (the unpacker's limits and
+    its refusal of trailing bytes hold here too)."""
+    if body[1:15] != _STATE_PREFIX:  # (the canonical form's first keys: not a state's)
+        return None
+    try:
+        wire = msgpack.unpackb(
+            body,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            ext_hook=_refuse_ext,
+            **_UNPACK_LIMITS,
+        )
+    except Exception:  # (whatever it is, the full path names it)
+        return None
+    if type(wire) is not dict or wire.get("type") != _STATE or not wire.keys() <= _STATE_KEYS:
+        return None
+    state = _quick_state(wire)
+    if state is None or msgpack.packb(wire, use_bin_type=True) != body:
+        return None
+    return state
