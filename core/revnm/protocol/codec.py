@@ -50,6 +50,7 @@ _UNPACK_LIMITS: Final = {
 _STATE: Final = "state"
 _STATE_KEYS: Final = frozenset(("v", "type", "epoch", "seq", "t", "q", "u", "status", "p", "pump"))
 _COMMAND: Final = "command"
+_MODE_VALUES: Final = {mode: mode.value for mode in Mode}
 # what follows the map header in a state of the canonical form (encode's key order)
 _STATE_PREFIX: Final = b"".join(msgpack.packb(x) for x in ("v", 1, "type", _STATE))
 
@@ -114,7 +115,7 @@ def _command_to_wire(message: CommandMessage) -> dict[str, Any]:
         "seq": message.seq,
         "t": message.t,
         "ack": list(message.ack),
-        "mode": message.mode.value,
+        "mode": _MODE_VALUES[message.mode],  # (Enum.value is a property: a Python call)
     }
     # A hold needs no u: leave it out when empty (decoders must accept that).
     if message.u:
