@@ -696,14 +696,21 @@ class HybridController(DeadZoneCompensatedPD):
             if abs(x) > reject:
                 i = max(range(n), key=lambda k: abs(u[k]))  # the first largest, as np.argmax
                 return zero, f"{self.joints[i]}: model command {u[i]:.2f} beyond +-{reject}"
-        limit = lim.command_limit
-        u = [min(max(x, -limit), limit) for x in u]  # = np.clip of finite values
+        limit, share = lim.command_limit, lim.inversion_share
+        kept, shared = [], []
         if lim.smoothing_time > 0.0:  # first-order low-pass: the one-period inverse is deadbeat
             a = self.model_period / (lim.smoothing_time + self.model_period)
-            u = [p + a * (x - p) for p, x in zip(self._u_inv, u, strict=True)]
-        self._u_inv = u
-        share = lim.inversion_share
-        return [share * x for x in u], None
+            for p, x in zip(self._u_inv, u, strict=True):
+                y = p + a * (min(max(x, -limit), limit) - p)  # (the clip: np.clip of finite)
+                kept.append(y)
+                shared.append(share * y)
+        else:
+            for x in u:
+                y = min(max(x, -limit), limit)
+                kept.append(y)
+                shared.append(share * y)
+        self._u_inv = kept
+        return shared, None
 
 
 def _ahead(
