@@ -129,6 +129,7 @@ class CommandLimiter:
         self.period = period
         self.zero_fraction = zero_fraction
         self._previous = np.zeros(kin.link_length.size)
+        self._previous_floats = self._previous.tolist()  # (the same, for apply's loop)
         # soft_limit_scale's constants per joint, as Python floats for apply's scalar loop
         z = zero_fraction * kin.soft_margin
         span = np.maximum(kin.soft_margin - z, 1e-12)
@@ -172,18 +173,19 @@ class CommandLimiter:
         else:
             u = np.asarray(u_applied, dtype=float)
             self._previous = np.clip(np.where(np.isfinite(u), u, 0.0), -self.max_abs, self.max_abs)
+        self._previous_floats = self._previous.tolist()
 
     def apply(self, u: FloatArray, q: FloatArray, dt: float) -> LimitedCommand:
         """Limit the controller's command ``u`` at measured angles ``q`` (rad), ``dt`` s after
         the previous command. Real-time path: per joint in Python floats (soft_limit_scale's
         arithmetic, and the clips as numpy's minimum / maximum decide, NaN and signed zeros
         included), without a dozen numpy calls on 2-element arrays."""
-        requested = np.array(u, dtype=float)  # a copy: the result must not change later
+        requested = floats(u)  # (the array below is a copy: the result never changes later)
         y = self.kin.piston_positions(floats(q))
         max_abs = self.max_abs
         step = self.max_rate * min(max(dt, 0.0), self.period)
         out, invalid, scales, saturated, rate_limited = [], [], [], [], []
-        columns = zip(requested.tolist(), y, self._soft, self._previous.tolist(), strict=True)
+        columns = zip(requested, y, self._soft, self._previous_floats, strict=True)
         isnan, isfinite = math.isnan, math.isfinite
         for r, yi, (stroke, z, span), previous in columns:
             bad = not isfinite(r)
@@ -212,13 +214,13 @@ class CommandLimiter:
             saturated.append(clipped != soft)
             rate_limited.append(value != clipped)
             out.append(value)
-        # two array builds instead of five: the fields are rows (views) of these
-        values = np.array((out, scales))
+        # two array builds instead of six: the fields are rows (views) of these
+        values = np.array((out, scales, requested))
         flags = np.array((invalid, saturated, rate_limited))
-        self._previous = values[0]
+        self._previous, self._previous_floats = values[0], out
         return LimitedCommand(
             u=values[0],
-            requested=requested,
+            requested=values[2],
             soft_scale=values[1],
             saturated=flags[1],
             rate_limited=flags[2],
