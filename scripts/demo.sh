@@ -2,8 +2,9 @@
 # Set up the environment and run the main job: Table 2 on the bench rig with the shipped model.
 # revnm-hil (the emulated cab computer and excavator) and revnm-daemon (the controller) run as
 # real processes over loopback UDP, in lockstep; every controller (the manufacturer's PD, PD
-# with dead-zone compensation, the hybrid RevNM controller, and PD-comp and the hybrid with the
-# damping option, each with its tuned gains) runs on every path: the tuning set (both circles
+# with dead-zone compensation, the hybrid RevNM controller, PD-comp and the hybrid with the
+# damping option, and both with damping and contour feedback, each with its tuned gains) runs
+# on every path: the tuning set (both circles
 # of the paper: the only paths the gain search saw), the held-out set (eight paths of other
 # kinds: grading, wall, circles large and small, figure eight, fast and short strokes, a
 # second digging pass) and the shipped line and digging pass; three HIL seeds on a clean
@@ -12,7 +13,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-controllers=(pd pd_compensated hybrid pd_compensated_damped hybrid_damped)
+controllers=(pd pd_compensated hybrid pd_compensated_damped hybrid_damped
+  pd_compensated_contour hybrid_contour)
 .venv/bin/revnm-evaluate --controllers "${controllers[@]}" --path-set all --seeds 0 1 2 \
   --faults none --jobs 2 --out out/evaluation
 .venv/bin/revnm-evaluate --controllers "${controllers[@]}" --path-set all --seeds 0 \

@@ -106,7 +106,7 @@ def _from_record(svc: DaemonService, item: tuple) -> list[object]:
     return [rec.get(c) for c in svc._columns]
 
 
-@pytest.mark.parametrize("controller", ["pd_compensated", "hybrid_damped"])
+@pytest.mark.parametrize("controller", ["pd_compensated", "hybrid_damped", "hybrid_contour"])
 def test_every_column_of_the_row_holds_what_the_record_holds(
     tmp_path: Path, controller: str
 ) -> None:

@@ -21,3 +21,7 @@ def test_a_damped_variant_needs_its_kind_tuned_before_it(tmp_path: Path) -> None
     with pytest.raises(ValueError, match="list hybrid before it"):
         _flow(tmp_path, ("pd", "hybrid_damped", "hybrid"))
     assert _flow(tmp_path, ("hybrid", "hybrid_damped")).controllers == ("hybrid", "hybrid_damped")
+    with pytest.raises(ValueError, match="list hybrid_damped before it"):  # contour: from damped
+        _flow(tmp_path, ("hybrid", "hybrid_contour", "hybrid_damped"))
+    chain = ("hybrid", "hybrid_damped", "hybrid_contour")
+    assert _flow(tmp_path, chain).controllers == chain

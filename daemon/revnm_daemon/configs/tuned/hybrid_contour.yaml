@@ -1,0 +1,61 @@
+# Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 100 --seed 0 --start tuned).
+# Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
+# Budget: 100 closed-loop evaluations. Box: contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.05, 10] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
+# Best: evaluation 67, mean path 1.08 cm, mean trajectory 2.39 cm. Date: 2026-12-17; wall time 9.6 min. Log: hybrid_contour.json
+name: hybrid_contour
+controller:
+  kind: hybrid
+  contour_gain:
+    boom: 0.515669
+    arm: 1.0
+  contour_ki:
+    boom: 0.5
+    arm: 0.5
+  contour_limit:
+    boom: 0.05
+    arm: 0.05
+  kp:
+    boom: 20.0
+    arm: 10.031105
+  kd:
+    boom: 0.632456
+    arm: 0.1
+  scale:
+    boom: 0.75
+    arm: 0.375
+  k1:
+    boom: 0.6
+    arm: 0.6
+  k2:
+    boom: 0.7
+    arm: 0.7
+  k3:
+    boom: 0.912432
+    arm: 0.912432
+  smoothing_time: 0.05
+  inversion_share: 0.75
+  preview: 0.025
+  pressure_gain:
+    boom: 0.1
+    arm: 0.1
+  pressure_cutoff:
+    boom: 0.5
+    arm: 0.5
+daemon: {}
+tuning:
+  objective_m: 0.03473
+  path_m: 0.01081
+  trajectory_m: 0.02391
+  evaluation: 67
+  budget: 100
+  evaluations: 100
+  machine_minutes: 108.44
+  stopped: budget
+  sampler: sobol
+  seed: 0
+  repeats: 1
+  start: tuned
+  machine: excavator-39t
+  machine_digest: 4e14097d1898849a382704264a517b57371cd4569a32618bd728e68e348d863d
+  model_sha256: d83ca92f6d0524315356ed03a0c3a6190288296f14bde996ce6ae403c50e9819
