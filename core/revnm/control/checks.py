@@ -101,16 +101,19 @@ class SensorChecker:
         """Forget the previous sample (a new stream: another cab clock)."""
         self._t_last: float | None = None
         self._q_last: FloatArray | None = None
+        self._q_last_floats: list[float] | None = None  # (the same as floats)
 
-    def check(self, m: Measurement) -> tuple[str, ...]:
-        """Problems with ``m`` as short texts; empty when plausible. Real-time path.
+    def check(self, m: Measurement, q_floats: list[float] | None = None) -> tuple[str, ...]:
+        """Problems with ``m`` as short texts; empty when plausible. Real-time path
+        (``q_floats``: ``m.q`` as floats when the caller has them).
 
         A failing sample is not kept as the reference for the next jump and time checks.
         """
         lim = self.limits
         q, u = m.q, m.u_applied
-        if self._plausible(m):  # the fast path: one pass of scalar comparisons
-            self._t_last, self._q_last = m.t, q
+        q_list = m.q.tolist() if q_floats is None else q_floats
+        if self._plausible(m, q_list):  # the fast path: one pass of scalar comparisons
+            self._t_last, self._q_last, self._q_last_floats = m.t, q, q_list
             return ()
         issues: list[str] = []
         if not (math.isfinite(m.t) and np.all(np.isfinite(q)) and np.all(np.isfinite(u))):
@@ -148,10 +151,10 @@ class SensorChecker:
         ):
             issues.append(f"pump.disp = {m.displacement:.4f} outside [0, 1]")
         if not issues:
-            self._t_last, self._q_last = m.t, q
+            self._t_last, self._q_last, self._q_last_floats = m.t, q, q_list
         return tuple(issues)
 
-    def _plausible(self, m: Measurement) -> bool:
+    def _plausible(self, m: Measurement, q: list[float]) -> bool:
         """True when every check passes (no messages built). Real-time path.
 
         Written as comparisons that NaN fails, so non-finite values fall to the slow path.
@@ -160,11 +163,11 @@ class SensorChecker:
         bound = 1.0 + lim.u_tolerance
         p_lo, p_hi = lim.pressure_range
         ok = m.t > self._t_last if self._t_last is not None else math.isfinite(m.t)
-        q_last = self._q_last.tolist() if self._q_last is not None else None
+        q_last = self._q_last_floats
         step = math.inf
         if ok and self._t_last is not None:
             step = lim.max_joint_rate * max(m.t - self._t_last, self.period)
-        for i, (qi, ui) in enumerate(zip(m.q.tolist(), m.u_applied.tolist(), strict=True)):
+        for i, (qi, ui) in enumerate(zip(q, m.u_applied.tolist(), strict=True)):
             ok = ok and self._q_low_f[i] <= qi <= self._q_high_f[i] and -bound <= ui <= bound
             ok = ok and (q_last is None or abs(qi - q_last[i]) <= step)
         if ok and m.pressures is not None:

@@ -408,7 +408,8 @@ class ControlLoop:
         dt = self.machine.sampling_period if self._t_last is None else m.t - self._t_last
         self._t_last = m.t
         mark = self.stage_timer
-        issues = self.checker.check(m)
+        q = floats(m.q)  # (once: for the checks, start logic, monitor and limiter)
+        issues = self.checker.check(m, q)
         if mark is not None:
             mark("checks")
         sup = self.supervisor
@@ -427,7 +428,7 @@ class ControlLoop:
         # where the reference stands now (floats: what start logic and monitor compare; the
         # measurement's floats made once, for them and the limiter)
         q_ref = floats(self._q_ref(self.clock.tau))
-        q, u_applied = floats(m.q), floats(m.u_applied)
+        u_applied = floats(m.u_applied)
         lead = [a - b for a, b in zip(q_ref, q, strict=True)]
         start = self.start_logic.update(m.t, u_applied, floats(m.qd), lead)
         stopped = (

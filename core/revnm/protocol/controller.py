@@ -62,7 +62,7 @@ class _Verdict(Enum):
     FOREIGN = "foreign"
 
 
-class _Input(Enum):
+class _Input(StrEnum):  # (a str's hash: _TRANSITIONS is looked up every tick)
     ACCEPT = "accept"
     SILENCE = "silence"
 
