@@ -197,9 +197,14 @@ def _floats(traj: Trajectory, t: float) -> Sample:
 
 def _reference(f: Sample) -> Reference:
     """The :class:`Reference` of a float sample: its joint arrays are the rows (views) of one
-    array built once, the tip's of another (nothing changes a Reference's arrays).
-    Real-time path."""
+    array built once, the tip's of another, or of the same one when there are as many joints
+    as tip coordinates (nothing changes a Reference's arrays). Real-time path."""
     q, qd, qdd, qddd, p, pd = f
+    if p is not None and pd is not None and len(q) == len(p):  # (two joints: one build)
+        rows = np.array((q, qd, qdd, qddd, p, pd))
+        ref = Reference(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5])
+        object.__setattr__(ref, "as_floats", rows[:4].tolist())
+        return ref
     joint = np.array((q, qd, qdd, qddd))
     if p is None or pd is None:
         tip = (None if p is None else np.array(p), None if pd is None else np.array(pd))
