@@ -33,10 +33,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from revnm._frozen import constructor
 from revnm.config import Section
 from revnm.protocol.messages import StateMessage
 
-__all__ = ["DerivativeEstimator", "Measurement", "MeasurementFilter", "uniform_weights"]
+__all__ = [
+    "DerivativeEstimator",
+    "Measurement",
+    "MeasurementFilter",
+    "make_measurement",
+    "uniform_weights",
+]
 
 FloatArray = np.ndarray
 _NO_PRESSURE = (math.nan, math.nan)  # a joint the state has no pressures for
@@ -70,6 +77,11 @@ class Measurement:
     pressures: FloatArray | None = None
     supply_pressure: float | None = None
     displacement: float | None = None
+
+
+make_measurement = constructor(Measurement)
+"""``Measurement(t, q, qd, qdd, u_applied, pressures, supply_pressure, displacement)``, every
+field given, built through its slots (:func:`revnm._frozen.constructor`: the tick's)."""
 
 
 def _weights(offsets: FloatArray, degree: int) -> FloatArray:
@@ -224,16 +236,7 @@ class MeasurementFilter:
     ) -> Measurement:
         """:meth:`update` on arrays of its own (nothing else refers to them). Real-time path."""
         qd, qdd = self.estimator.update(t, q)
-        return Measurement(
-            t=t,
-            q=q,
-            qd=qd,
-            qdd=qdd,
-            u_applied=u_applied,
-            pressures=pressures,
-            supply_pressure=supply_pressure,
-            displacement=displacement,
-        )
+        return make_measurement(t, q, qd, qdd, u_applied, pressures, supply_pressure, displacement)
 
     def update_from_state(self, state: StateMessage) -> Measurement:
         """One sample from an accepted state message. Real-time path."""

@@ -80,6 +80,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from revnm._frozen import constructor
 from revnm.control._floats import floats as _floats
 from revnm.control.contour import ContourFeedback
 from revnm.control.controllers import (
@@ -89,7 +90,7 @@ from revnm.control.controllers import (
     PDGains,
 )
 from revnm.control.damping import ErrorIntegrator, PressureFeedback, ResidualObserver
-from revnm.control.estimation import DerivativeEstimator, Measurement
+from revnm.control.estimation import DerivativeEstimator, Measurement, make_measurement
 from revnm.control.features import FeatureError, FeatureHistory, FeatureLayout
 from revnm.control.trajectory import Reference
 from revnm.model_format import min_max_scale
@@ -105,6 +106,7 @@ __all__ = [
 ]
 
 FloatArray = np.ndarray
+_control_output = constructor(ControlOutput)  # (every tick's, built through its slots)
 
 
 class RevnmTerms(Protocol):
@@ -462,16 +464,12 @@ class HybridController(DeadZoneCompensatedPD):
         # the arrays the tick hands on as the rows (views) of one: one build instead of three
         rows = np.array((inversion, residual, u))
         parts["inversion"] = rows[0]
-        return ControlOutput(
-            rows[2],
-            parts,
-            reported,
-            observations={
-                "model_residual": rows[1] if residual_array is None else residual_array,
-                "model_fault": fault_flag,
-            },
-            notes=tuple(notes),
-        )
+        observations = {
+            "model_residual": rows[1] if residual_array is None else residual_array,
+            "model_fault": fault_flag,
+        }
+        # = ControlOutput(u, components, fault, observations, notes)
+        return _control_output(rows[2], parts, reported, observations, tuple(notes))
 
     def _observe(self, m: Measurement, q: list[float], dt: float, notes: list[str]) -> list[float]:
         """The residual of last tick's one-period prediction of q (rad; ``q``: ``m.q`` as
@@ -635,15 +633,15 @@ class HybridController(DeadZoneCompensatedPD):
             rq, rqd, rqdd = _ahead(rq, rqd, rqdd, rqddd, lim.preview)
         if on_reference:  # the model along the reference: x1 = q_ref, the rest as measured
             self.ref_history.push(
-                Measurement(
-                    t=m.t,
-                    q=rq,
-                    qd=rqd,
-                    qdd=rqdd,
-                    u_applied=self._u_inv,
-                    pressures=m.pressures,
-                    supply_pressure=m.supply_pressure,
-                    displacement=m.displacement,
+                make_measurement(  # = Measurement(t, q, qd, qdd, u_applied, pressures, ...)
+                    m.t,
+                    rq,
+                    rqd,
+                    rqdd,
+                    self._u_inv,
+                    m.pressures,
+                    m.supply_pressure,
+                    m.displacement,
                 )
             )
         if self.stage_timer is not None:

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from revnm._frozen import constructor
 from revnm.config import Section
 from revnm.control._floats import floats
 from revnm.kinematics import Kinematics
@@ -96,6 +97,9 @@ class LimitedCommand:
             if rate_limited:
                 out.append(f"rate:{name}")
         return tuple(out)
+
+
+_limited = constructor(LimitedCommand)  # (every tick's, built through its slots)
 
 
 class CommandLimiter:
@@ -218,11 +222,5 @@ class CommandLimiter:
         values = np.array((out, scales, requested))
         flags = np.array((invalid, saturated, rate_limited))
         self._previous, self._previous_floats = values[0], out
-        return LimitedCommand(
-            u=values[0],
-            requested=values[2],
-            soft_scale=values[1],
-            saturated=flags[1],
-            rate_limited=flags[2],
-            invalid=flags[0],
-        )
+        # = LimitedCommand(u, requested, soft_scale, saturated, rate_limited, invalid)
+        return _limited(values[0], values[2], values[1], flags[1], flags[2], flags[0])

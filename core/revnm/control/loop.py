@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from revnm._frozen import constructor
 from revnm.commissioning import Commissioning
 from revnm.config import Section
 from revnm.control._floats import floats
@@ -181,6 +182,8 @@ class TickResult:
             per_joint.append(("u", self.limited.u))
         return per_joint
 
+
+_tick_result = constructor(TickResult)  # (the tick's result, built through its slots)
 
 RECORD_FIELDS = (
     "t", "state", "mode", "tau", "clock_rate", "start_phase", "start_time",
@@ -523,19 +526,19 @@ class ControlLoop:
             u = dict(zip(self.joints, limited.u.tolist(), strict=True))
         elif mode is Mode.DRIVE:  # cannot happen: RUNNING always computes a command
             mode = Mode.HOLD
-        return TickResult(
-            mode=mode,
-            u=u,
-            state=self.supervisor.state,
-            transitions=tuple(transitions),
-            measurement=m,
-            issues=issues,
-            tau=self.clock.tau,
-            clock_rate=self.clock.rate,
-            reference=reference,
-            output=output,
-            limited=limited,
-            start=start,
+        return _tick_result(  # = TickResult(mode, u, state, ...), in its field order
+            mode,
+            u,
+            self.supervisor.state,
+            tuple(transitions),
+            m,
+            issues,
+            self.clock.tau,
+            self.clock.rate,
+            reference,
+            output,
+            limited,
+            start,
         )
 
 

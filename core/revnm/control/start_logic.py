@@ -61,6 +61,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from revnm._frozen import constructor
 from revnm.config import Section
 from revnm.control._floats import floats
 
@@ -133,6 +134,9 @@ class StartStatus:
     hold_integrators: bool
     waiting: FloatArray
     timed_out: bool = False
+
+
+_start_status = constructor(StartStatus)  # (every tick's status, built through its slots)
 
 
 class StartLogic:
@@ -219,11 +223,11 @@ class StartLogic:
             cap = 1.0 if led else cfg.creep_rate
         else:
             cap = 0.0 if phase is StartPhase.FAULT else 1.0
-        return StartStatus(
-            phase=phase,
-            time_in_phase=t - self._since,
-            clock_cap=cap,
-            hold_integrators=phase in (StartPhase.STARTING, StartPhase.FAULT),
-            waiting=np.array(waiting, dtype=bool),
-            timed_out=timed_out,
+        return _start_status(  # = StartStatus(phase, time_in_phase, ...), its field order
+            phase,
+            t - self._since,
+            cap,
+            phase in (StartPhase.STARTING, StartPhase.FAULT),
+            np.array(waiting, dtype=bool),
+            timed_out,
         )

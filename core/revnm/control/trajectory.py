@@ -45,6 +45,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from revnm._frozen import constructor
 from revnm.config import ConfigError, Section
 from revnm.control._config import per_joint_values
 from revnm.kinematics import Kinematics
@@ -195,6 +196,10 @@ def _floats(traj: Trajectory, t: float) -> Sample:
     )
 
 
+_reference_of = constructor(Reference)  # (every tick's reference, built through its slots)
+_set_as_floats = Reference.__dict__["as_floats"].__set__  # type: ignore[attr-defined]
+
+
 def _reference(f: Sample) -> Reference:
     """The :class:`Reference` of a float sample: its joint arrays are the rows (views) of one
     array built once, the tip's of another, or of the same one when there are as many joints
@@ -202,8 +207,8 @@ def _reference(f: Sample) -> Reference:
     q, qd, qdd, qddd, p, pd = f
     if p is not None and pd is not None and len(q) == len(p):  # (two joints: one build)
         rows = np.array((q, qd, qdd, qddd, p, pd))
-        ref = Reference(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5])
-        object.__setattr__(ref, "as_floats", rows[:4].tolist())
+        ref = _reference_of(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5])
+        _set_as_floats(ref, rows[:4].tolist())
         return ref
     joint = np.array((q, qd, qdd, qddd))
     if p is None or pd is None:
@@ -211,9 +216,9 @@ def _reference(f: Sample) -> Reference:
     else:
         both = np.array((p, pd))
         tip = (both[0], both[1])
-    ref = Reference(joint[0], joint[1], joint[2], joint[3], *tip)
+    ref = _reference_of(joint[0], joint[1], joint[2], joint[3], *tip)
     # the joint rows as floats, from the array (so exactly its values, whatever f held)
-    object.__setattr__(ref, "as_floats", joint.tolist())
+    _set_as_floats(ref, joint.tolist())
     return ref
 
 
