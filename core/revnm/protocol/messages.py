@@ -458,15 +458,17 @@ def state_from_fields(  # noqa: PLR0911 (one pass: every refusal returns at once
             return None
         reading = PumpReading(pressure, displacement)
     message = _NEW(StateMessage)
-    _SET(message, "epoch", epoch)
-    _SET(message, "seq", seq)
-    _SET(message, "t", t)
-    _SET(message, "q", q_map)
-    _SET(message, "u", u_map)
-    _SET(message, "status", _status_bits(status))
-    _SET(message, "p", p_map)
-    _SET(message, "pump", reading)
-    _SET(message, "v", PROTOCOL_VERSION)
+    # (through the slots' descriptors: a frozen dataclass refuses plain assignment)
+    s = _STATE_SLOTS
+    s["epoch"](message, epoch)
+    s["seq"](message, seq)
+    s["t"](message, t)
+    s["q"](message, q_map)
+    s["u"](message, u_map)
+    s["status"](message, _status_bits(status))
+    s["p"](message, p_map)
+    s["pump"](message, reading)
+    s["v"](message, PROTOCOL_VERSION)
     return message
 
 
@@ -505,18 +507,20 @@ def command_from_fields(
         if u_map is None or (mode is Mode.DRIVE and not u_map):
             return None
     message = _NEW(CommandMessage)
-    _SET(message, "epoch", epoch)
-    _SET(message, "seq", seq)
-    _SET(message, "t", t)
-    _SET(message, "ack", ack)
-    _SET(message, "mode", mode)
-    _SET(message, "u", u_map)
-    _SET(message, "v", PROTOCOL_VERSION)
+    s = _COMMAND_SLOTS
+    s["epoch"](message, epoch)
+    s["seq"](message, seq)
+    s["t"](message, t)
+    s["ack"](message, ack)
+    s["mode"](message, mode)
+    s["u"](message, u_map)
+    s["v"](message, PROTOCOL_VERSION)
     return message
 
 
 _NEW: Final = object.__new__
-_SET: Final = object.__setattr__
+_STATE_SLOTS: Final = {f: StateMessage.__dict__[f].__set__ for f in StateMessage.__slots__}
+_COMMAND_SLOTS: Final = {f: CommandMessage.__dict__[f].__set__ for f in CommandMessage.__slots__}
 
 
 def check_joint_names(joints: object) -> tuple[str, ...]:
