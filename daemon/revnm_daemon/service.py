@@ -263,28 +263,21 @@ class DaemonService(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         t_in = time.perf_counter()
-        telemetry = self.telemetry
-        if telemetry is not None:  # its writer waits while a datagram is handled
-            telemetry.hold()
-        try:
-            now = self._loop.time()
-            events = self.link.receive_datagram(data, now)
-            if self.stages is not None:
-                self.stages.start(t_in)
-                self._mark("decode")
-            for event in events:
-                if isinstance(event, StateAccepted):
-                    self._tick(event, now, t_in)
-                elif isinstance(event, Dropped):
-                    self.counters[f"dropped.{event.reason}"] += 1
-                else:
-                    if isinstance(event, StreamStarted):
-                        log.info("stream started", epoch=event.epoch, previous=event.previous_epoch)
-                    self._feed(event)
-            self._schedule_timer()
-        finally:
-            if telemetry is not None:
-                telemetry.release()
+        now = self._loop.time()
+        events = self.link.receive_datagram(data, now)
+        if self.stages is not None:
+            self.stages.start(t_in)
+            self._mark("decode")
+        for event in events:
+            if isinstance(event, StateAccepted):
+                self._tick(event, now, t_in)
+            elif isinstance(event, Dropped):
+                self.counters[f"dropped.{event.reason}"] += 1
+            else:
+                if isinstance(event, StreamStarted):
+                    log.info("stream started", epoch=event.epoch, previous=event.previous_epoch)
+                self._feed(event)
+        self._schedule_timer()
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while the cab is down: expected, counted, never fatal

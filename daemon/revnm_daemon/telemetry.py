@@ -9,14 +9,6 @@ file, so the rows already handed to the kernel survive a ``kill -9`` of the daem
 the rows still queued (normally none or one) are lost. The queue is bounded: rows beyond it
 are dropped and counted (``dropped``), as are rows still queued when :meth:`close` gives up.
 Text cells are never quoted (commas in them become ";"), so numpy's plain reader works.
-
-Between ticks, never beside one: the daemon brackets each tick with :meth:`TelemetryWriter.hold`
-and :meth:`TelemetryWriter.release` (one lock, taken and given back), and the writer thread
-passes that lock before it builds a row and again before it formats it. Without that it ran
-whenever the tick let go of the GIL (onnxruntime's run does), on the other core, beside the
-tick, and the tick waited for the GIL until the row was done (issue 13: bench_tick's
-hybrid with telemetry on, tick CPU about 40 us more than with it off, in the stages that
-overlap the model's run). Rows are still written within the tick after theirs.
 """
 
 from __future__ import annotations
@@ -65,8 +57,6 @@ class TelemetryWriter:
             self._file.write((header + "\n").encode())
         # SimpleQueue: a put is one C call (no Condition); bounded by the qsize check
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        # held by the tick (hold / release): the writer starts no row while it is held
-        self._gate = threading.Lock()
         self.dropped = 0
         self.written = 0
         self.error: Exception | None = None
@@ -92,16 +82,6 @@ class TelemetryWriter:
         else:
             self._queue.put((self._row, item))
 
-    def hold(self) -> None:
-        """A tick begins: the writer thread starts no row, and formats none, until
-        :meth:`release` (call both from the tick's thread, once each, release in a
-        ``finally``). Real-time path: one lock acquire."""
-        self._gate.acquire()
-
-    def release(self) -> None:
-        """The tick is over: the writer thread may write the rows queued. Real-time path."""
-        self._gate.release()
-
     def close(self, timeout: float = 30.0) -> None:
         """Write every queued row, then close the file; rows still queued after ``timeout``
         s (a stalled disk) are counted as dropped."""
@@ -112,18 +92,13 @@ class TelemetryWriter:
                 self.dropped += max(self._queue.qsize() - 1, 0)
 
     def _run(self) -> None:
-        gate = self._gate
         try:
             while (entry := self._queue.get())[1] is not _STOP:
                 make, item = entry
                 try:
-                    with gate:  # (never beside a tick: hold / release)
-                        pass
                     row = item if make is None else make(item)
                     if len(row) != len(self.columns):
                         raise ValueError(f"{len(row)} values for {len(self.columns)} columns")
-                    with gate:
-                        pass
                     self._file.write(_line(row))
                     self.written += 1
                 except Exception as exc:  # the writer must outlive any row

@@ -102,32 +102,3 @@ def test_submitted_items_become_rows_in_the_writer_thread_and_overflow_is_counte
     data = np.genfromtxt(path, delimiter=",", names=True)
     np.testing.assert_array_equal(data["k"], np.arange(6))
     assert threads == {"telemetry"}  # never on the caller's (the tick's) thread
-
-
-def test_no_row_is_built_while_a_tick_holds_the_writer(tmp_path: Path) -> None:
-    """hold / release (the daemon's tick brackets): the writer thread builds and writes no
-    row in between, and every row queued meanwhile is written after."""
-    built: list[int] = []
-
-    def row(item: int) -> list[object]:
-        built.append(item)
-        return [item, item * 0.5]
-
-    path = tmp_path / "h.csv"
-    writer = TelemetryWriter(path, ["k", "x"], row=row)
-    writer.submit(0)
-    deadline = time.monotonic() + 30
-    while writer.written < 1 and time.monotonic() < deadline:
-        time.sleep(0.005)
-    assert writer.written == 1
-    writer.hold()
-    for k in range(1, 6):
-        writer.submit(k)
-    time.sleep(0.3)  # the thread is free to run meanwhile: it must wait at the gate
-    assert built == [0] and writer.written == 1
-    assert path.read_text().count("\n") == 2  # the header and row 0
-    writer.release()
-    writer.close()
-    assert built == list(range(6)) and writer.written == 6 and writer.dropped == 0
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    np.testing.assert_array_equal(data["k"], np.arange(6))

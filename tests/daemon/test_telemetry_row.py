@@ -34,18 +34,8 @@ class _Telemetry:
 
     def __init__(self) -> None:
         self.items: list[object] = []
-        self.held = 0
-
-    def hold(self) -> None:  # (the tick brackets: the writer waits meanwhile)
-        assert self.held == 0
-        self.held += 1
-
-    def release(self) -> None:
-        assert self.held == 1
-        self.held -= 1
 
     def submit(self, item: object) -> None:
-        assert self.held == 1  # handed over inside the tick's brackets
         self.items.append(item)
 
 
