@@ -43,10 +43,8 @@ def test_the_ticks_objects_compare_equal_to_the_constructors() -> None:
     status = StartStatus(StartPhase.FOLLOWING, 0.5, 1.0, False, np.zeros(2, bool))
     fields = [getattr(status, f.name) for f in dataclasses.fields(status)]
     made_status = constructor(StartStatus)(*fields)
-    assert [getattr(made_status, f.name) for f in dataclasses.fields(status)] == fields[:4] + [
-        status.waiting,
-        False,
-    ]
+    made_fields = [getattr(made_status, f.name) for f in dataclasses.fields(status)]
+    assert made_fields == [*fields[:4], status.waiting, False]
     assert repr(made_status) == repr(status)
     m = Measurement(1.0, np.zeros(2), np.ones(2), np.zeros(2), np.zeros(2))
     made = make_measurement(1.0, m.q, m.qd, m.qdd, m.u_applied, None, None, None)
