@@ -152,3 +152,27 @@ def test_in_the_loop_the_contour_integral_removes_the_cross_track_drift() -> Non
     assert across_pd > 0.0005  # the mismatch leaves the PD about a millimetre off the path
     assert across_c < 0.25 * across_pd  # the contour loop takes most of it out
     assert along_c < 1.05 * along_pd  # and leaves the lag along it as it was
+
+
+def test_the_low_pass_lags_the_proportional_part_only_and_restarts() -> None:
+    cutoff = 1.0  # Hz
+    c = ContourFeedback(
+        KIN.link_length, np.full(2, 2.0), np.zeros(2), np.full(2, 0.2),
+        cutoff=np.array([cutoff, 0.0]), period=T,
+    )  # fmt: skip
+    tip = KIN.tip_position(Q)
+    moving = np.array([0.2, 0.0])
+    c.update(Q, tip, moving, T)  # on the path: the filter starts at dq = 0
+    off = tip + np.array([0.0, 0.01])  # a 1 cm step across the path
+    move = c.joint_move(Q, off, moving)
+    first = c.update(Q, off, moving, T)
+    alpha = 1.0 - math.exp(-2.0 * math.pi * cutoff * T)
+    assert first[0] == pytest.approx(2.0 * alpha * move[0])  # the boom's, low-passed
+    assert first[1] == pytest.approx(2.0 * move[1])  # the arm's cutoff 0: passed through
+    for _ in range(round(1.0 / T)):  # 1 s: six time constants
+        w = c.update(Q, off, moving, T)
+    assert w[0] == pytest.approx(2.0 * move[0], rel=0.01)
+    c.update(Q, off, np.zeros(2), T)  # the reference stands: no direction
+    assert c.update(Q, off, moving, T)[0] == pytest.approx(2.0 * move[0])  # restarted at dq
+    with pytest.raises(ConfigError, match="contour_cutoff"):
+        controller_from_config({"kind": "pd", "contour_gain": 1.0, "contour_cutoff": -1}, MACHINE)
