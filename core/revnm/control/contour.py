@@ -200,7 +200,7 @@ def contour_feedback_from_config(
     gain = per_joint_values(sec, "contour_gain", joints, np.zeros(n), ge=0.0, le=1000.0)
     ki = per_joint_values(sec, "contour_ki", joints, np.zeros(n), ge=0.0, le=1000.0)
     limit = per_joint_values(sec, "contour_limit", joints, np.full(n, 0.2), gt=0.0, le=1.0)
-    cutoff = per_joint_values(sec, "contour_cutoff", joints, np.zeros(n), ge=0.0, le=10.0)
+    cutoff = per_joint_values(sec, "contour_cutoff", joints, np.zeros(n), ge=0.0, le=100.0)
     min_speed = sec.number("contour_min_speed", 0.01, gt=0.0, le=1.0)
     if not (np.any(gain > 0.0) or np.any(ki > 0.0)):
         return None
