@@ -152,15 +152,16 @@ async def test_lockstep_and_realtime_give_the_same_trajectory(tmp_path: Path) ->
     # On a loaded computer one may not: period L is then integrated on the old command (as on
     # the machine), the HIL counts it and names the first, and the records may differ from
     # row L + 1 on (row L's sensors were read before period L). The rows before must still
-    # be identical; an attempt that went late too early to show that is repeated.
-    for attempt in range(3):
+    # be identical; an attempt that went late too early to show that (before 10 rows of
+    # driving: arming takes 20) is repeated.
+    for attempt in range(5):
         realtime, final = await run("realtime", attempt)
         late = final["first_late_answer_k"]
         same = len(lockstep) if late is None else late + 1
-        if same >= 35:
+        if same >= 30:
             break
     else:
-        pytest.fail(f"every real-time attempt was late before row 35: {final['late_answers']}")
+        pytest.fail(f"every real-time attempt was late before row 30: {final['late_answers']}")
     assert len(realtime) == 70 and np.any(realtime["u_boom"][:same] != 0.0)  # it drove
     for name in (
         "u_boom",
