@@ -1,5 +1,5 @@
 """The tuner's variants: ``<kind>_damped`` (the same search, three more numbers) and
-``<kind>_contour`` (the damped search, five more)."""
+``<kind>_contour`` (the damped search, four more)."""
 
 from __future__ import annotations
 
@@ -57,13 +57,12 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
 def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     for kind in ("pd", "pd_compensated", "hybrid"):
         contour = BOXES[f"{kind}_contour"]
-        assert contour[5:] == BOXES[f"{kind}_damped"]  # its own five first (refined first)
-        assert [p.key for p in contour[:5]] == [
+        assert contour[4:] == BOXES[f"{kind}_damped"]  # its own four first (refined first)
+        assert [p.key for p in contour[:4]] == [
             "contour_gain.boom",
             "contour_gain.arm",
             "contour_ki.*",
             "contour_limit.*",
-            "contour_cutoff.*",
         ]
         assert kind_of(f"{kind}_contour") == kind
         assert parent_of(f"{kind}_contour") == f"{kind}_damped"
@@ -73,7 +72,6 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     controller = controller_from_config(section, load_machine())
     assert controller.contour is not None and "contour" in controller.component_names
     np.testing.assert_allclose(controller.contour.gain, [2.0**0.5] * 2, rtol=1e-5)
-    np.testing.assert_allclose(controller.contour.cutoff, [5.0**0.5] * 2, rtol=1e-5)
 
 
 def test_a_contour_warm_start_begins_at_the_tuned_damped_gains(tmp_path: Path) -> None:

@@ -169,21 +169,22 @@ _DAMPING = [
 BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.items())})
 # Cross-coupled contour control (revnm.control.contour: feedback of the tip's error across the
 # path through the tip Jacobian, with integral) on top of the damped variant, ``<kind>_contour``
-# (issue 14), five more parameters: the proportional gain per joint (u per rad of the joint
+# (issue 14), four more parameters: the proportional gain per joint (u per rad of the joint
 # move that cancels the cross-track error; 0.1 is practically off, above about 10 it rings on
-# the experiment circle), the integral's gain and its clamp, and the low pass on the
-# proportional part (Hz; 20 at 20 Hz sampling is practically none), one number each for both
-# joints.
+# the experiment circle), the integral's gain and its clamp, one number each for both joints.
+# Not the low pass of the proportional part (``contour_cutoff``): in the box (0.2-25 Hz, from
+# 20, practically none) 100 evaluations left the hybrid's objective where it was (3.47 cm,
+# cutoff at the box's top) and PD-comp's worse (6.13 against 5.70 cm: one more dimension for
+# the same budget), so it stays a manual option, off (docs/PRECISION.md).
 # They come first in the box: the variant starts from the tuned damped gains (``--start
 # tuned``), and the coordinate refinement goes through the box in order, so at the shared
-# budget its five new numbers are refined before the parent's, which were refined already.
+# budget its four new numbers are refined before the parent's, which were refined already.
 CONTOUR = "_contour"
 _CONTOUR = [
     Param("contour_gain.boom", 0.1, 20.0),
     Param("contour_gain.arm", 0.1, 20.0),
     Param("contour_ki.*", 0.05, 10.0),
     Param("contour_limit.*", 0.01, 0.2),
-    Param("contour_cutoff.*", 0.2, 25.0),
 ]
 BOXES.update(
     {f"{kind}{CONTOUR}": _CONTOUR + BOXES[f"{kind}{DAMPED}"] for kind in ("pd", "pd_compensated",
@@ -231,7 +232,6 @@ def _bases() -> dict[str, dict[str, Any]]:
         "contour_gain": {"boom": 1.0, "arm": 1.0},
         "contour_ki": {"boom": 0.5, "arm": 0.5},
         "contour_limit": {"boom": 0.05, "arm": 0.05},
-        "contour_cutoff": {"boom": 20.0, "arm": 20.0},
     }
     bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
     damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
@@ -243,8 +243,7 @@ BASES: dict[str, dict[str, Any]] = _bases()
 """Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 0.7 /s
 (the controller's default), smoothing 0.1 s, the whole inversion, no preview; a damped variant:
 its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner; a contour variant: the
-damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05, a
-low pass at 20 Hz (practically none)."""
+damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05."""
 
 
 def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:

@@ -99,7 +99,8 @@ class ContourFeedback:
         self._gain, self._ki = self.gain.tolist(), self.ki.tolist()
         self._limit = self.limit.tolist()
         self._cutoff = self.cutoff.tolist()
-        self._alpha: dict[float, list[float]] = {}  # dt -> the low pass's step per joint
+        self._filtering = any(c > 0.0 for c in self._cutoff)
+        self._alpha: dict[float, list[float | None]] = {}  # dt -> the low pass's step per joint
         self.reset()
 
     @property
@@ -168,7 +169,7 @@ class ContourFeedback:
         """LP(dq) per joint (a joint with cutoff 0 passes dq through); ``dt`` 0 restarts the
         filter at dq (the first tick with a path direction, after a gap)."""
         previous = self.filtered
-        if previous is None or dt <= 0.0:
+        if not self._filtering or previous is None or dt <= 0.0:
             self.filtered = list(move)
             return move
         alpha = self._alpha.get(dt)
@@ -176,9 +177,12 @@ class ContourFeedback:
             if len(self._alpha) >= 64:
                 self._alpha.clear()
             alpha = self._alpha[dt] = [
-                1.0 - math.exp(-2.0 * math.pi * c * dt) if c > 0.0 else 1.0 for c in self._cutoff
+                1.0 - math.exp(-2.0 * math.pi * c * dt) if c > 0.0 else None for c in self._cutoff
             ]
-        self.filtered = [y + a * (d - y) for y, a, d in zip(previous, alpha, move, strict=True)]
+        self.filtered = [
+            d if a is None else y + a * (d - y)  # cutoff 0: dq itself, not y + (d - y)
+            for y, a, d in zip(previous, alpha, move, strict=True)
+        ]
         return self.filtered
 
 
