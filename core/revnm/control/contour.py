@@ -19,16 +19,16 @@ joints (:meth:`revnm.kinematics.Kinematics.tip_position`):
 J the tip Jacobian (m/rad); LP a first-order low pass of corner ``cutoff`` (Hz; 0: none).
 Why the low pass: the drift this loop is for lies below 1 Hz, while the loop gain it adds at
 1-3 Hz is what makes the oil column's resonance ring (on the 39 t's experiment circle a gain
-of 5 u/rad on both joints took the path from 1.2 to 1.6 cm without it and to 1.1 cm with a 1
-Hz corner, seed 0): the classical lag compensator, low-frequency gain without a higher
-crossover. n . (p_ref - p) is the distance to the path's tangent at p_ref: it differs from
-the distance to the path by about L^2 / 2R for a lag L along a path of radius R (3 cm on a 1
-m circle: 0.05 cm). Like the integral action of :mod:`revnm.control.damping` it is added on
-the PD's side (through the dead-zone inverse); its integral is frozen while the start logic
-holds integrators, across a gap of lost states and while the reference stands (|pd_ref|
-below ``min_speed``: no path direction), and is clamped to ``limit``; the low pass restarts
-(at dq) after a gap and where the path had no direction. Off by default (gain and ki 0); its
-component is ``contour``.
+of 5 u/rad on both joints took the path from 1.2 to 1.6 cm without it, integral off, and
+held it at 1.1 cm with a 1 Hz corner and an integral, seed 0): the classical lag
+compensator, low-frequency gain without a higher crossover. n . (p_ref - p) is the distance
+to the path's tangent at p_ref: it differs from the distance to the path by about L^2 / 2R
+for a lag L along a path of radius R (3 cm on a 1 m circle: 0.05 cm). Like the integral
+action of :mod:`revnm.control.damping` it is added on the PD's side (through the dead-zone
+inverse); its integral is frozen while the start logic holds integrators, across a gap of
+lost states and while the reference stands (|pd_ref| below ``min_speed``: no path
+direction), and is clamped to ``limit``; the low pass restarts (at dq) after a gap and where
+the path had no direction. Off by default (gain and ki 0); its component is ``contour``.
 
 Two joints (boom and arm, the planar tip of the paper's eq 33). Real-time path:
 :meth:`ContourFeedback.update`, Python floats only.
