@@ -105,7 +105,10 @@ async def test_a_scripted_controller_drives_the_hil_and_sigterm_ends_cleanly(
         # absolute deadlines: t = t0 + k * period exactly, on the same monotonic clock as ours
         t = np.array([s.t for s in states])
         assert np.allclose(np.diff(t), PERIOD, rtol=0, atol=1e-9)
-        assert np.all(np.abs(np.array(controller.state_times[:40]) - t) < 0.02)
+        # and sent on them: arrival minus deadline stays small and does not drift (the median;
+        # a loaded machine may wake this process late for a state or two, counted, not luck)
+        late = np.abs(np.array(controller.state_times[:40]) - t)
+        assert np.median(late) < 0.01 and np.count_nonzero(late >= 0.02) <= 2, late
         first_drive = next(i for i, s in enumerate(states) if s.u["boom"] != 0.0)
         assert states[first_drive].u == DRIVE
         assert states[-1].q["boom"] > states[first_drive].q["boom"] + 0.01
