@@ -528,6 +528,18 @@ class Supervisor:
             return Input.STATE_ARMED, "", streak
         return Input.STATE_ARMING, f"{streak}/{self.rearm_count}", streak
 
+    def _step(self, kind: Input, streak: int) -> tuple[State, str]:
+        """Move by :data:`TABLE` on ``kind`` (the arming streak after it: ``streak``); the
+        previous state and the row's reason. Raises :class:`SupervisorError`, leaving
+        everything unchanged, for a pair that is not in the table."""
+        row = TABLE.get((self._state, kind))
+        if row is None:
+            raise SupervisorError(f"input {kind} is not expected in state {self._state}")
+        previous = self._state
+        self._state, reason = row
+        self._streak = 0 if kind in _RESTART_COUNT else streak
+        return previous, reason
+
     def handle_state(
         self, status: StatusBits, armed: bool, issues: tuple[str, ...] = ()
     ) -> Transition:
@@ -536,12 +548,7 @@ class Supervisor:
         that object again (transitions are immutable: nothing can tell them apart).
         Real-time path."""
         kind, detail, streak = self._classify_state(status, armed, issues, self._streak)
-        row = TABLE.get((self._state, kind))
-        if row is None:
-            raise SupervisorError(f"input {kind} is not expected in state {self._state}")
-        previous = self._state
-        self._state, reason = row
-        self._streak = 0 if kind in _RESTART_COUNT else streak
+        previous, reason = self._step(kind, streak)
         self._armed = armed
         last = self._last_state_transition
         if (
@@ -565,12 +572,7 @@ class Supervisor:
         in :data:`TABLE`. Real-time path.
         """
         kind, detail, streak = self._classify(event, self._streak)
-        row = TABLE.get((self._state, kind))
-        if row is None:
-            raise SupervisorError(f"input {kind} is not expected in state {self._state}")
-        previous = self._state
-        self._state, reason = row
-        self._streak = 0 if kind in _RESTART_COUNT else streak
+        previous, reason = self._step(kind, streak)
         if isinstance(event, StateAccepted | StateReceived):
             self._armed = event.armed
         elif kind in _DISARMING:
