@@ -77,6 +77,7 @@ import yaml
 from scipy.stats import qmc
 
 from revnm.config import ConfigError
+from revnm.control.controllers import CONTROLLER_KINDS
 from revnm_daemon.config import DEFAULT_MODEL, model_file
 from revnm_tools.closed_loop import SHIPPED
 from revnm_tools.evaluation import (
@@ -186,10 +187,7 @@ _CONTOUR = [
     Param("contour_ki.*", 0.05, 10.0),
     Param("contour_limit.*", 0.01, 0.2),
 ]
-BOXES.update(
-    {f"{kind}{CONTOUR}": _CONTOUR + BOXES[f"{kind}{DAMPED}"] for kind in ("pd", "pd_compensated",
-                                                                        "hybrid")}
-)  # fmt: skip
+BOXES.update({f"{k}{CONTOUR}": _CONTOUR + BOXES[f"{k}{DAMPED}"] for k in CONTROLLER_KINDS})
 """Search box per controller kind (see the comment above)."""
 
 
