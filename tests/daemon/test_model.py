@@ -13,6 +13,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from tests.daemon.test_model_floats import random_state_sets, shipped_model
 
 import revnm.model_format as fmt
 from revnm.machine import MachineDescription, load_machine
@@ -227,22 +228,10 @@ def test_a_slot_built_around_a_loaded_model_does_not_reload_its_unchanged_file(
 def test_terms_pair_gives_each_row_as_its_own_run_gives_it() -> None:
     """The hybrid runs its two histories in one batch-2 run (terms_pair): each row must be
     exactly what terms_all gives for it alone, or the commands would move."""
-    machine = load_machine()
-    model = load_model(
-        Path(__file__).parents[2] / f"daemon/revnm_daemon/models/{machine.name}.onnx", machine
-    )
-    norm = model.meta["normalisation"]
+    model = shipped_model()
     rng = np.random.default_rng(3)
     for _ in range(50):
-        h_a, h_b = (
-            [
-                np.asarray(norm[f"{j}.h"]["min"])
-                + rng.uniform(-0.05, 1.05, len(norm[f"{j}.h"]["min"]))
-                * (np.asarray(norm[f"{j}.h"]["max"]) - np.asarray(norm[f"{j}.h"]["min"]))
-                for j in model.joints
-            ]
-            for _ in range(2)
-        )
+        h_a, h_b = random_state_sets(model, rng)
         t_pair, s_pair = (x.copy() for x in model.terms_pair(h_a, h_b))
         for row, h in enumerate((h_a, h_b)):
             t, s = model.terms_all(h)

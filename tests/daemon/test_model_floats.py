@@ -11,30 +11,39 @@ import numpy as np
 import onnxruntime as ort
 
 from revnm.machine import load_machine
-from revnm_daemon.model import _runner, load_model
+from revnm_daemon.model import RevnmModel, _runner, load_model
 
 
-def _model():  # type: ignore[no-untyped-def]
+def shipped_model() -> RevnmModel:
+    """The shipped default model of the shipped machine."""
     machine = load_machine()
     return load_model(
         Path(__file__).parents[2] / f"daemon/revnm_daemon/models/{machine.name}.onnx", machine
     )
 
 
-def test_terms_pair_floats_are_terms_pairs_values() -> None:
-    model = _model()
+def random_state_sets(
+    model: RevnmModel, rng: np.random.Generator
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Two state sets h (one array per joint, joint order) drawn across the model's
+    normalisation range and 5 % beyond it on either side."""
     norm = model.meta["normalisation"]
+
+    def one() -> list[np.ndarray]:
+        out = []
+        for j in model.joints:
+            lo, hi = np.asarray(norm[f"{j}.h"]["min"]), np.asarray(norm[f"{j}.h"]["max"])
+            out.append(lo + rng.uniform(-0.05, 1.05, len(lo)) * (hi - lo))
+        return out
+
+    return one(), one()
+
+
+def test_terms_pair_floats_are_terms_pairs_values() -> None:
+    model = shipped_model()
     rng = np.random.default_rng(11)
     for _ in range(50):
-        h_a, h_b = (
-            [
-                np.asarray(norm[f"{j}.h"]["min"])
-                + rng.uniform(-0.05, 1.05, len(norm[f"{j}.h"]["min"]))
-                * (np.asarray(norm[f"{j}.h"]["max"]) - np.asarray(norm[f"{j}.h"]["min"]))
-                for j in model.joints
-            ]
-            for _ in range(2)
-        )
+        h_a, h_b = random_state_sets(model, rng)
         (t_a, t_b), (s_a, s_b) = model.terms_pair_floats(h_a, h_b)
         flat = np.concatenate([np.concatenate((a, b)) for a, b in zip(h_a, h_b, strict=True)])
         assert model.terms_pair_flat(flat) == ([t_a, t_b], [s_a, s_b])
@@ -46,7 +55,7 @@ def test_terms_pair_floats_are_terms_pairs_values() -> None:
 
 
 def test_the_runner_calls_the_cpu_session_directly_and_runs_what_the_wrapper_runs() -> None:
-    model = _model()
+    model = shipped_model()
     session, binding = model.terms_session, model._pair
     run = _runner(session, binding)
     assert run.func == session._sess.run_with_iobinding  # the C++ session: no wrapper
@@ -62,7 +71,7 @@ def test_the_runner_calls_the_cpu_session_directly_and_runs_what_the_wrapper_run
 
 
 def test_the_runner_keeps_the_wrapper_for_a_binding_of_another_session() -> None:
-    model = _model()
+    model = shipped_model()
     other = ort.InferenceSession(str(model.path), providers=["CPUExecutionProvider"])
     run = _runner(other, model._pair)  # (the wrapper refuses it on run: it is not direct)
     assert run.func == other.run_with_iobinding
