@@ -4,8 +4,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
-if [ ! -x .venv/bin/python ]; then
-    "$PY" -m venv .venv
+# (a venv whose creation was interrupted has a python but no pip: made anew, not reused)
+if [ ! -x .venv/bin/python ] || ! .venv/bin/python -m pip --version >/dev/null 2>&1; then
+    "$PY" -m venv --clear .venv
 fi
 .venv/bin/python -m pip install --quiet --upgrade pip
 # PyTorch first and pinned: 2.13.0 is the CPU build on this workplace's local disk; any other
