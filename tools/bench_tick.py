@@ -11,19 +11,29 @@ reference (each state's angles move a third of the way to where the reference st
 noise), so every tick after arming drives; the run is refused (exit 1) if fewer than 99 % of
 the measured ticks drove.
 
+``--gap S [S ...]`` idles S seconds (a sleep) before each tick, one run per value: what a tick
+costs after the daemon has waited that long, as it waits 50 ms between the states of a
+machine at 20 Hz. On this shared 2-core VM every stage costs about 2.5x more after a gap of
+5 ms or more than back to back, which is what ``tools/bench_daemon.py --pace 0.05`` sees on
+the round trip. Most likely the tick's code and data leave the caches meanwhile: a busy loop
+of this process in place of the sleep costs the tick the same, while a small loop of float
+arithmetic timed after such a gap is not slower; the model's run (600 kB of weights) is 4x
+slower after it.
+
 ``--baseline DIR`` runs the same in a subprocess on the code of another source tree (one
 with the stage timer, e.g. ``git archive COMMIT | tar -x -C DIR``), alternating, so the
 before and after of a change share one run.
 
 Usage: .venv/bin/python tools/bench_tick.py [--ticks 2000] [--warmup 300]
        [--controllers pd_compensated hybrid (any tuned file: hybrid_damped ...)]
-       [--baseline DIR] [--repeats 2]
+       [--gap 0 0.005 0.05] [--baseline DIR] [--repeats 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 import os
 import subprocess
@@ -94,8 +104,11 @@ def _service(folder: Path, controller: str, duration: float, telemetry: bool) ->
     return svc
 
 
-def measure(controller: str, ticks: int, warmup: int, telemetry: bool) -> dict[str, Any]:
-    """One run of this process's code (see the module docstring)."""
+def measure(
+    controller: str, ticks: int, warmup: int, telemetry: bool, gap: float = 0.0
+) -> dict[str, Any]:
+    """One run of this process's code (see the module docstring); ``gap`` s of sleep before
+    each tick."""
     with tempfile.TemporaryDirectory() as tmp:
         period = 0.05
         svc = _service(Path(tmp), controller, (warmup + ticks) * period, telemetry)
@@ -127,6 +140,8 @@ def measure(controller: str, ticks: int, warmup: int, telemetry: bool) -> dict[s
                 status=int(StatusBits.OPERATOR_ENABLE),
                 now=t,
             )
+            if gap:
+                time.sleep(gap)
             svc.datagram_received(datagram, ("127.0.0.1", 1))
             answer = svc.transport.last
             drives += k >= warmup and str(decode(answer).mode) == "drive"
@@ -139,6 +154,7 @@ def measure(controller: str, ticks: int, warmup: int, telemetry: bool) -> dict[s
     return {
         "controller": controller,
         "telemetry": telemetry,
+        "gap_s": gap,
         "ticks": ticks,
         "drives": int(drives),
         "measured": drives >= 0.99 * ticks,
@@ -149,15 +165,18 @@ def measure(controller: str, ticks: int, warmup: int, telemetry: bool) -> dict[s
     }
 
 
-def _in_tree(tree: Path, controller: str, ticks: int, warmup: int, telemetry: bool) -> dict:
+def _in_tree(
+    tree: Path, controller: str, ticks: int, warmup: int, telemetry: bool, gap: float
+) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("REVNM_")}
     env["PYTHONPATH"] = os.pathsep.join(str(tree / p) for p in PACKAGES)
     code = (
         "import json, sys; sys.path.insert(0, sys.argv[1]); import bench_tick as b; "
         "print(json.dumps(b.measure(sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), "
-        "sys.argv[5] == 'on')))"
+        "sys.argv[5] == 'on', float(sys.argv[6]))))"
     )
-    args = [str(ROOT / "tools"), controller, str(ticks), str(warmup), "on" if telemetry else "off"]
+    tel = "on" if telemetry else "off"
+    args = [str(ROOT / "tools"), controller, str(ticks), str(warmup), tel, str(gap)]
     out = subprocess.run(
         [sys.executable, "-c", code, *args], env=env, capture_output=True, text=True, check=False
     )
@@ -179,25 +198,27 @@ def main() -> int:
     parser.add_argument("--telemetry", nargs="+", choices=("on", "off"), default=("on",))
     parser.add_argument("--baseline", type=Path, default=None)
     parser.add_argument("--repeats", type=int, default=1, help="alternations per configuration")
+    parser.add_argument(
+        "--gap", type=float, nargs="+", default=(0.0,), help="s of idle before each tick"
+    )
     args = parser.parse_args()
     trees = [None] if args.baseline is None else [args.baseline.resolve(), ROOT]
     runs = []
     for _ in range(args.repeats):
         for controller in args.controllers:
-            for tel in args.telemetry:
-                for tree in trees:
-                    on = tel == "on"
-                    if tree is None:
-                        result = measure(controller, args.ticks, args.warmup, on)
-                        result["tree"] = "current"
-                    else:
-                        result = _in_tree(tree, controller, args.ticks, args.warmup, on)
-                    runs.append(result)
-                    print(
-                        f"{controller} telemetry {tel} {result['tree']}: tick CPU "
-                        f"{result['tick_cpu_us']}, process {result['process_cpu_us_per_tick']}",
-                        file=sys.stderr,
-                    )
+            for tel, gap, tree in itertools.product(args.telemetry, args.gap, trees):
+                on = tel == "on"
+                if tree is None:
+                    result = measure(controller, args.ticks, args.warmup, on, gap)
+                    result["tree"] = "current"
+                else:
+                    result = _in_tree(tree, controller, args.ticks, args.warmup, on, gap)
+                runs.append(result)
+                print(
+                    f"{controller} telemetry {tel} gap {gap} s {result['tree']}: tick CPU "
+                    f"{result['tick_cpu_us']}, process {result['process_cpu_us_per_tick']}",
+                    file=sys.stderr,
+                )
     print(json.dumps({"runs": runs, "load_average": os.getloadavg()}, indent=2))
     return 0 if all(r["measured"] for r in runs) else 1
 
