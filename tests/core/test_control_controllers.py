@@ -147,6 +147,61 @@ def test_compensated_pd_components_and_scale() -> None:
         DeadZoneParams(np.array([[0.1, 0.2], [-0.1, 0.1]]), np.zeros(2), np.ones(2))
 
 
+def test_the_switch_on_the_reference_keeps_the_dead_zone_side_of_a_slow_steady_motion() -> None:
+    """Issue 14: a joint moving slowly and steadily (the reference at 0.01 rad/s) with a PD
+    error of either sign (noise): the paper's inverse (switch 0) adds the dead zone's right
+    edge one tick and its left edge the next; with the switch on the reference (1) it adds
+    the side the reference moves to on every tick, and the mean of both where it stands."""
+    params = DeadZoneParams.from_machine(MACHINE)
+    direction = joint_directions(KIN)
+    gains = PDGains(np.array([20.0, 10.0]), np.zeros(2), np.zeros(2))
+    paper = DeadZoneCompensatedPD(gains, direction, params)
+    steady = DeadZoneCompensatedPD(gains, direction, params, switch=1.0, switch_speed=0.002)
+    rng = np.random.default_rng(3)
+    qd_ref = np.array([0.01, -0.01])  # boom up, arm out: valve side + on both (direction)
+    paper_sides, steady_sides = set(), set()
+    for _ in range(50):
+        q = np.array([0.1, -1.7])
+        m = measurement(q + rng.normal(0.0, 0.003, 2))  # error +-3 mrad: v of either sign
+        ref = reference(q, qd_ref)
+        paper_sides |= set(np.sign(paper.update(ref, m, 0.05).components["compensation"]))
+        comp = steady.update(ref, m, 0.05).components["compensation"]
+        steady_sides |= set(np.sign(comp))
+        # tanh(5) of the way to the right edge: D_r + D_w / 2, to 1e-4 (arm: -D_l + D_w/2)
+        right = params.dead_zone[:, 1] + 0.5 * params.hysteresis
+        left = params.dead_zone[:, 0] - 0.5 * params.hysteresis
+        expected = right * (0.5 * (1 + math.tanh(5.0))) + left * (0.5 * (1 - math.tanh(5.0)))
+        np.testing.assert_allclose(comp, expected)
+    assert paper_sides == {-1.0, 1.0} and steady_sides == {1.0}
+    standing = steady.update(reference([0.1, -1.7]), measurement([0.103, -1.703]), 0.05)
+    np.testing.assert_allclose(
+        standing.components["compensation"],
+        0.5 * (params.dead_zone.sum(axis=1)),  # the hysteresis halves cancel
+        atol=1e-12,
+    )
+
+
+def test_the_switch_blends_the_pd_sum_and_the_reference() -> None:
+    params = DeadZoneParams.from_machine(MACHINE)
+    direction = joint_directions(KIN)
+    ref, m = reference([0.12, -1.50], [0.004, 0.002]), measurement([0.11, -1.49])
+    off = DeadZoneCompensatedPD(DEFAULT_GAINS, direction, params)
+    zero = DeadZoneCompensatedPD(DEFAULT_GAINS, direction, params, switch=0.0)
+    np.testing.assert_array_equal(zero.update(ref, m, 0.05).u, off.update(ref, m, 0.05).u)
+    w, speed = np.array([0.3, 0.8]), 0.01
+    half = DeadZoneCompensatedPD(DEFAULT_GAINS, direction, params, switch=w, switch_speed=speed)
+    out = half.update(ref, m, 0.05)
+    v = out.u - out.components["compensation"]
+    x = (1 - w) * v / params.smoothing + w * direction * ref.qd / speed
+    phi = 0.5 * (1 + np.tanh(x))
+    right = params.dead_zone[:, 1] + 0.5 * params.hysteresis
+    left = params.dead_zone[:, 0] - 0.5 * params.hysteresis
+    np.testing.assert_allclose(out.components["compensation"], right * phi + left * (1 - phi))
+    for bad in ({"switch": 1.5}, {"switch": -0.1}, {"switch_speed": 0.0}):
+        with pytest.raises(ValueError):
+            DeadZoneCompensatedPD(DEFAULT_GAINS, direction, params, **bad)
+
+
 def test_controller_from_config() -> None:
     pd = controller_from_config({"kind": "pd"}, MACHINE)
     assert type(pd) is PDController
@@ -171,6 +226,13 @@ def test_controller_from_config() -> None:
     np.testing.assert_allclose(comp.params.dead_zone, [[-0.25, 0.3], [-0.1, 0.2]])
     np.testing.assert_allclose(comp.params.hysteresis, [0.04, 0.04])
     np.testing.assert_allclose(comp.scale, [1.0, 0.5])
+    np.testing.assert_array_equal(comp.switch, [0.0, 0.0])  # the paper's, by default
+    switched = controller_from_config(
+        {"kind": "pd_compensated", "compensation_switch": {"arm": 1.0}, "compensation_speed": 0.01},
+        MACHINE,
+    )
+    np.testing.assert_allclose(switched.switch, [0.0, 1.0])
+    assert switched.switch_speed == 0.01
 
 
 @pytest.mark.parametrize(
@@ -181,6 +243,10 @@ def test_controller_from_config() -> None:
         ({"kind": "pd", "kp": -1.0}, "kp"),
         ({"kind": "pd_compensated", "dead_zone": {"boom": [0.1, 0.2]}}, "dead_zone"),
         ({"kind": "pd_compensated", "scale": 2.0}, "scale"),
+        ({"kind": "pd_compensated", "compensation_switch": 1.2}, "compensation_switch"),
+        ({"kind": "pd_compensated", "compensation_switch": {"bom": 1}}, "compensation_switch.bom"),
+        ({"kind": "pd_compensated", "compensation_speed": 0.0}, "compensation_speed"),
+        ({"kind": "pd", "compensation_switch": 1.0}, "compensation_switch"),
         ({"kind": "pd", "paper_gains": "lab"}, "paper_gains"),
     ],
 )

@@ -57,13 +57,18 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
 def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     for kind in ("pd", "pd_compensated", "hybrid"):
         contour = BOXES[f"{kind}_contour"]
-        assert contour[4:] == BOXES[f"{kind}_damped"]  # its own four first (refined first)
-        assert [p.key for p in contour[:4]] == [
+        # its own first (refined first): the dead-zone inverse's switch where there is one
+        switch = [] if kind == "pd" else ["compensation_switch.boom", "compensation_switch.arm"]
+        own = len(switch) + 4
+        assert contour[own:] == BOXES[f"{kind}_damped"]
+        assert [p.key for p in contour[:own]] == [
+            *switch,
             "contour_gain.boom",
             "contour_gain.arm",
             "contour_ki.*",
             "contour_limit.*",
         ]
+        assert ("compensation_switch" in BASES[f"{kind}_contour"]) == (kind != "pd")
         assert kind_of(f"{kind}_contour") == kind
         assert parent_of(f"{kind}_contour") == f"{kind}_damped"
         assert parent_of(f"{kind}_damped") == kind and parent_of(kind) is None
@@ -72,6 +77,7 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     controller = controller_from_config(section, load_machine())
     assert controller.contour is not None and "contour" in controller.component_names
     np.testing.assert_allclose(controller.contour.gain, [2.0**0.5] * 2, rtol=1e-5)
+    np.testing.assert_allclose(controller.switch, [0.5, 0.5])
 
 
 def test_a_contour_warm_start_begins_at_the_tuned_damped_gains(tmp_path: Path) -> None:

@@ -180,6 +180,11 @@ BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.item
 # They come first in the box: the variant starts from the tuned damped gains (``--start
 # tuned``), and the coordinate refinement goes through the box in order, so at the shared
 # budget its four new numbers are refined before the parent's, which were refined already.
+# With a dead-zone inverse (pd_compensated, hybrid) the contour variant also tunes where the
+# inverse takes its side from (``compensation_switch`` per joint, 0: the PD sum as in the
+# paper, 1: the reference's direction, revnm.control.controllers.DeadZoneCompensatedPD; first
+# of all, from 0): the other part of a slow, steady joint motion's error that the joint-space
+# PD leaves standing (issue 14; the sweep in docs/PRECISION.md).
 CONTOUR = "_contour"
 _CONTOUR = [
     Param("contour_gain.boom", 0.1, 20.0),
@@ -187,7 +192,16 @@ _CONTOUR = [
     Param("contour_ki.*", 0.05, 10.0),
     Param("contour_limit.*", 0.01, 0.2),
 ]
-BOXES.update({f"{k}{CONTOUR}": _CONTOUR + BOXES[f"{k}{DAMPED}"] for k in CONTROLLER_KINDS})
+_SWITCH = [
+    Param("compensation_switch.boom", 0.0, 1.0, log=False),
+    Param("compensation_switch.arm", 0.0, 1.0, log=False),
+]
+BOXES.update(
+    {
+        f"{k}{CONTOUR}": (_SWITCH if k != "pd" else []) + _CONTOUR + BOXES[f"{k}{DAMPED}"]
+        for k in CONTROLLER_KINDS
+    }
+)
 """Search box per controller kind (see the comment above)."""
 
 
@@ -233,7 +247,11 @@ def _bases() -> dict[str, dict[str, Any]]:
     }
     bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
     damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
-    contoured = {f"{k}{CONTOUR}": dict(v, **damping, **contour) for k, v in bases.items()}
+    switch = {"compensation_switch": {"boom": 0.0, "arm": 0.0}}  # (the paper's: on the PD sum)
+    contoured = {
+        f"{k}{CONTOUR}": dict(v, **damping, **contour, **(switch if k != "pd" else {}))
+        for k, v in bases.items()
+    }
     return {**bases, **damped, **contoured}
 
 
@@ -241,7 +259,8 @@ BASES: dict[str, dict[str, Any]] = _bases()
 """Starting points (evaluation 1): the shipped gains; hybrid: them plus k1 = k2 = k3 = 0.7 /s
 (the controller's default), smoothing 0.1 s, the whole inversion, no preview; a damped variant:
 its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner; a contour variant: the
-damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05."""
+damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05
+(and the dead-zone inverse's switch on the PD sum, as in the paper)."""
 
 
 def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:

@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -278,7 +278,7 @@ class PDController:
         """Real-time path."""
         parts, v = self._pd_parts(reference, measurement)
         v = self._integrated(v, parts, reference, measurement, dt, hold_integrators)
-        u = self._damped(self._output(v, parts), parts, measurement, dt)
+        u = self._damped(self._output(v, parts, reference), parts, measurement, dt)
         return ControlOutput(np.array(u), parts)
 
     def _integrated(
@@ -304,8 +304,9 @@ class PDController:
             v = [a + b for a, b in zip(v, c, strict=True)]
         return v
 
-    def _output(self, v: list[float], parts: dict[str, FloatArray]) -> list[float]:
-        """The command from the PD sum ``v`` (subclasses shape it, adding their parts)."""
+    def _output(self, v: list[float], parts: dict[str, FloatArray], ref: Reference) -> list[float]:
+        """The command from the PD sum ``v`` at reference ``ref`` (subclasses shape it,
+        adding their parts)."""
         return v
 
     def _damped(
@@ -393,6 +394,18 @@ class DeadZoneCompensatedPD(PDController):
     hysteresis (1: all). On the emulated excavator the arm does best at 0.5: its load
     overruns (the meter-out edge lets it fall under gravity), so below the nominal dead zone
     it already moves and full compensation makes it limit-cycle around small commands.
+
+    Which side of the dead zone the inverse adds is decided by the PD sum v (the paper's
+    compensator: phi = (1 + tanh(v / eps)) / 2). ``switch`` (0..1 per joint, default 0) moves
+    that decision onto the direction the reference moves: the tanh's argument becomes
+    (1 - w) v / eps + w d qd_ref / ``switch_speed`` (d the joint's valve direction,
+    ``switch_speed`` rad/s). Beyond the paper (issue 14): on a slow, steady joint motion
+    (the boom of a grading stroke, the arm of a wall) v is a small error of either sign, so
+    the paper's inverse adds the dead zone one tick and takes it away the next and the joint
+    sticks, while the reference's direction is steady and free of sensor noise; at a
+    reversal the command crosses the dead zone within ``switch_speed`` / |qdd_ref| s. With
+    w = 1 a standing reference gets the mean of the two sides (nothing, for a symmetric dead
+    zone) and the PD alone holds the joint.
     Components: ``proportional``, ``derivative``, ``feedforward``, ``compensation`` (u - v).
     """
 
@@ -405,16 +418,35 @@ class DeadZoneCompensatedPD(PDController):
         params: DeadZoneParams,
         *,
         scale: float | FloatArray = 1.0,
+        switch: float | FloatArray = 0.0,
+        switch_speed: float = 0.005,
         damping: PressureFeedback | None = None,
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
     ) -> None:
-        super().__init__(
-            gains, direction, damping=damping, integrator=integrator, contour=contour
-        )
+        super().__init__(gains, direction, damping=damping, integrator=integrator, contour=contour)
         scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
         if np.any(~((scale >= 0.0) & (scale <= 1.0))):
             raise ValueError(f"scale must be in [0, 1], got {scale}")
+        switch = np.broadcast_to(np.asarray(switch, dtype=float), self.direction.shape).copy()
+        if np.any(~((switch >= 0.0) & (switch <= 1.0))):
+            raise ValueError(f"switch must be in [0, 1], got {switch}")
+        if not switch_speed > 0.0:
+            raise ValueError(f"switch_speed must be > 0 rad/s, got {switch_speed}")
+        self.switch = switch
+        self.switch_speed = float(switch_speed)
+        # (1 - w) / eps on v, w d / speed on qd_ref; None: the paper's switch on v alone
+        self._switch_floats = (
+            None
+            if not np.any(switch)
+            else list(
+                zip(
+                    ((1.0 - switch) / params.smoothing).tolist(),
+                    (switch * self.direction / self.switch_speed).tolist(),
+                    strict=True,
+                )
+            )
+        )
         self.params = params
         self.scale = scale
         self._d_left = scale * params.dead_zone[:, 0]
@@ -436,11 +468,18 @@ class DeadZoneCompensatedPD(PDController):
             params or DeadZoneParams.from_machine(machine),
         )
 
-    def _output(self, v: list[float], parts: dict[str, FloatArray]) -> list[float]:
+    def _output(self, v: list[float], parts: dict[str, FloatArray], ref: Reference) -> list[float]:
         """The smooth dead-zone inverse of the PD sum: :func:`smooth_dead_zone_inverse` in
         floats, the same operations in the same order (numpy's tanh on the array of
-        v / eps: math.tanh differs from it in the last bit). Real-time path."""
-        scaled = [a / e for a, e in zip(v, self._eps_floats, strict=True)]
+        v / eps: math.tanh differs from it in the last bit); with ``switch``, its argument
+        blended with the reference's direction (the class docstring). Real-time path."""
+        if self._switch_floats is None:
+            scaled = [a / e for a, e in zip(v, self._eps_floats, strict=True)]
+        else:
+            scaled = [
+                a * wv + r * wr
+                for a, r, (wv, wr) in zip(v, _floats(ref.qd), self._switch_floats, strict=True)
+            ]
         u = [
             a + r * (phi := 0.5 * (1.0 + th)) + lft * (1.0 - phi)
             for a, th, r, lft in zip(
@@ -486,7 +525,10 @@ def controller_from_config(
     or ``kp`` (u/rad), ``kd`` (u s/rad), ``kff`` (u s/rad), each one number or a map joint ->
     number (defaults: :data:`DEFAULT_GAINS`). For ``pd_compensated``: optional ``dead_zone``
     (map joint -> [D_l, D_r]), ``hysteresis`` (map joint -> D_w or one number), ``smoothing``
-    (eps, default 0.05), ``scale`` (0..1, one number or per joint); per joint, the dead zone
+    (eps, default 0.05), ``scale`` (0..1, one number or per joint), ``compensation_switch``
+    (0..1, one number or per joint, default 0: the paper's switch on the PD sum; 1: on the
+    reference's direction, :class:`DeadZoneCompensatedPD`) and ``compensation_speed``
+    (rad/s, default 0.005, the reference rate of that switch); per joint, the dead zone
     and hysteresis default to `measured` (the commissioning file's dead zones, with
     hysteresis 0: the breakaway measured from rest holds its half-width), else to what the
     description tells (``hydraulics.valves``), else the key is required. For ``hybrid``
@@ -525,7 +567,7 @@ def controller_from_config(
     damping = pressure_feedback_from_config(sec, machine, period=period)
     integrator = error_integrator_from_config(sec, machine, period=period)
     contour = contour_feedback_from_config(sec, machine, period=period)
-    options = {"damping": damping, "integrator": integrator, "contour": contour}
+    options: dict[str, Any] = {"damping": damping, "integrator": integrator, "contour": contour}
     if kind == "pd":
         sec.done()
         return PDController(gains, direction, **options)
@@ -539,11 +581,15 @@ def controller_from_config(
     except ValueError as exc:
         raise sec.error("dead_zone", str(exc)) from None
     scale0 = np.zeros(len(joints)) if kind == "hybrid" else np.ones(len(joints))
-    scale = per_joint_values(sec, "scale", joints, scale0, ge=0.0, le=1.0)
+    options["scale"] = per_joint_values(sec, "scale", joints, scale0, ge=0.0, le=1.0)
+    options["switch"] = per_joint_values(
+        sec, "compensation_switch", joints, np.zeros(len(joints)), ge=0.0, le=1.0
+    )
+    options["switch_speed"] = sec.number("compensation_speed", 0.005, gt=0.0, le=1.0)
     if kind == "pd_compensated":
         sec.done()
-        return DeadZoneCompensatedPD(gains, direction, params, scale=scale, **options)
-    return _hybrid_from_config(sec, machine, model, gains, direction, params, scale, options)
+        return DeadZoneCompensatedPD(gains, direction, params, **options)
+    return _hybrid_from_config(sec, machine, model, gains, direction, params, options)
 
 
 def _dead_zone_defaults(
@@ -586,8 +632,7 @@ def _hybrid_from_config(
     gains: PDGains,
     direction: FloatArray,
     params: DeadZoneParams,
-    scale: FloatArray,
-    options: Mapping[str, object],
+    options: Mapping[str, Any],
 ) -> PDController:
     from revnm.control import hybrid  # noqa: PLC0415 (hybrid builds on this module)
 
@@ -618,7 +663,6 @@ def _hybrid_from_config(
             hybrid.BacksteppingGains(k["k1"], k["k2"], k["k3"]),
             model,  # type: ignore[arg-type]
             joints=joints,
-            scale=scale,
             limits=limits,
             observer=observer,
             **options,  # type: ignore[arg-type]

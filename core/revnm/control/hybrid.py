@@ -287,6 +287,8 @@ class HybridController(DeadZoneCompensatedPD):
         *,
         joints: Sequence[str],
         scale: float | FloatArray = 0.0,
+        switch: float | FloatArray = 0.0,
+        switch_speed: float = 0.005,
         limits: HybridLimits | None = None,
         damping: PressureFeedback | None = None,
         observer: ResidualObserver | None = None,
@@ -299,6 +301,8 @@ class HybridController(DeadZoneCompensatedPD):
             direction,
             params,
             scale=scale,
+            switch=switch,
+            switch_speed=switch_speed,
             damping=damping,
             integrator=integrator,
             contour=contour,
@@ -460,7 +464,7 @@ class HybridController(DeadZoneCompensatedPD):
             residual_array = np.array(residual)
             parts["disturbance"] = w = self.direction * self.observer.update(residual_array, dt)
             v = [a + b for a, b in zip(v, w.tolist(), strict=True)]
-        u = self._damped(self._output(v, parts), parts, m, dt)
+        u = self._damped(self._output(v, parts, reference), parts, m, dt)
         # the arrays the tick hands on as the rows (views) of one: one build instead of three
         rows = np.array((inversion, residual, u))
         parts["inversion"] = rows[0]
