@@ -1,11 +1,14 @@
 # Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 100 --seed 0 --start tuned).
 # Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 100 closed-loop evaluations. Box: contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.05, 10] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Budget: 100 closed-loop evaluations. Box: compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.05, 10] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 67, mean path 1.08 cm, mean trajectory 2.39 cm. Date: 2026-12-17; wall time 9.6 min. Log: hybrid_contour.json
+# Best: evaluation 73, mean path 1.06 cm, mean trajectory 2.38 cm. Date: 2026-12-17; wall time 11.4 min. Log: hybrid_contour.json
 name: hybrid_contour
 controller:
   kind: hybrid
+  compensation_switch:
+    boom: 0.0625
+    arm: 0.0
   contour_gain:
     boom: 0.515669
     arm: 1.0
@@ -44,13 +47,13 @@ controller:
     arm: 0.5
 daemon: {}
 tuning:
-  objective_m: 0.03473
-  path_m: 0.01081
-  trajectory_m: 0.02391
-  evaluation: 67
+  objective_m: 0.03439
+  path_m: 0.01056
+  trajectory_m: 0.02383
+  evaluation: 73
   budget: 100
   evaluations: 100
-  machine_minutes: 108.44
+  machine_minutes: 108.13
   stopped: budget
   sampler: sobol
   seed: 0
