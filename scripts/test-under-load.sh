@@ -28,7 +28,7 @@ done
 echo "test-under-load: ${n} busy processes at nice ${niceness} (pids ${pids[*]}), load $(cut -d' ' -f1-3 /proc/loadavg)"
 start=$(date +%s)
 status=0
-.venv/bin/python -m pytest "$@" || status=$?
+.venv/bin/python -m pytest -n "${REVNM_TEST_WORKERS:-2}" --dist loadfile "$@" || status=$?
 echo "test-under-load: pytest exit ${status}, wall $(( $(date +%s) - start )) s," \
     "load $(cut -d' ' -f1-3 /proc/loadavg)"
 exit "$status"
