@@ -48,6 +48,7 @@ import numpy as np
 import yaml
 
 from revnm.control import Ready
+from revnm.logs import configure_logging
 from revnm.protocol import CabLink, StatusBits
 from revnm.protocol.codec import decode
 from revnm_daemon import service as service_module
@@ -109,6 +110,7 @@ def measure(
 ) -> dict[str, Any]:
     """One run of this process's code (see the module docstring); ``gap`` s of sleep before
     each tick."""
+    configure_logging("warning", app="bench-tick")  # (stderr: stdout is the JSON's)
     with tempfile.TemporaryDirectory() as tmp:
         period = 0.05
         svc = _service(Path(tmp), controller, (warmup + ticks) * period, telemetry)
