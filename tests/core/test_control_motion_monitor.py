@@ -47,9 +47,24 @@ def test_a_hard_stall_faults_after_hard_stall_time() -> None:
 
 
 def test_a_gentle_stall_is_judged_only_after_stall_time() -> None:
-    faults = _run(80, (0.01, 0.0), (False, True), (0.0, 0.3))  # below hard_command
+    faults = _run(80, (0.01, 0.03), (False, True), (0.0, 0.3))  # below hard_command
     assert _first(faults) == 60
     assert faults[60] == MotionFault("arm commanded but not moving for 3.00 s")
+
+
+def test_a_joint_held_near_its_reference_is_no_stall() -> None:
+    """The end of a slow stroke (issue 14's ramp): the boom 6 mrad short of its reference,
+    commanded beyond its dead zone but short of its breakaway, not moving, for 10 s: no
+    fault; the same 11 mrad short is a stall after stall_time, and a hard command is a hard
+    stall whatever the lead."""
+    assert _first(_run(200, (0.006, 0.0), (True, False), (0.2, 0.0))) is None
+    assert _first(_run(80, (0.011, 0.0), (True, False), (0.2, 0.0))) == 60
+    assert _first(_run(40, (0.002, 0.0), (True, False), (0.5, 0.0))) == 12
+    monitor = MotionMonitor(("boom", "arm"), LIMITS)
+    for k in range(100):  # creeping back and forth across the bound: the run starts again
+        lead = 0.006 if k % 20 < 10 else 0.012
+        fault = monitor.update(k * T, np.array([lead, 0.0]), _status((True, False)), np.zeros(2))
+        assert fault is None
 
 
 def test_a_stall_while_starting_is_the_start_logic_s_business() -> None:
@@ -77,3 +92,7 @@ def test_limits_from_config_and_refused_values() -> None:
         MotionLimits.from_config(Section({"max_errors": 0.2}, "daemon.yaml"))
     with pytest.raises(ValueError, match="invalid motion limits"):
         MotionLimits(stall_time=0.5, hard_stall_time=0.6)
+    with pytest.raises(ValueError, match="invalid motion limits"):
+        MotionLimits(stall_lead=0.2)  # beyond max_error: the stall check would never act
+    sec = Section({"stall_lead": 0.02}, "daemon.yaml", ("control", "monitor"))
+    assert MotionLimits.from_config(sec).stall_lead == 0.02

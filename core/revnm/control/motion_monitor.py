@@ -11,8 +11,9 @@ check           fails when                                                      
 ==============  ======================================================================  ======
 tracking error  |q_ref - q| > ``max_error`` rad for ``error_time`` s in a row            0.15 rad,
                                                                                         0.25 s
-stall           commanded and not moving as commanded (the start logic's ``waiting``)   3.0 s
-                for ``stall_time`` s in a row while FOLLOWING (STARTING has its own
+stall           commanded and not moving as commanded (the start logic's ``waiting``)   3.0 s,
+                while more than ``stall_lead`` rad from the reference, for               0.01 rad
+                ``stall_time`` s in a row while FOLLOWING (STARTING has its own
                 timeout)
 hard stall      the same with the applied command at least ``hard_command`` (|u|) for   0.4,
                 ``hard_stall_time`` s in a row                                          0.6 s
@@ -24,7 +25,14 @@ largest joint error while following was 0.054 rad (a third of ``max_error``); th
 stall while following 1.55 s (the boom, PD with compensation on the line path: held just
 beyond its dead zone against gravity at almost no speed), but with |u| >= 0.4 never longer
 than 0.20 s (valve lag and a direction change): a valve opened that far moves its joint
-unless something is broken. A stuck angle sensor shows as a hard stall (the controller opens
+unless something is broken. ``stall_lead``: a joint within 10 mrad of its reference is where
+the controller wants it, whatever its command: at the end of a rest-to-rest stroke the 39 t's
+boom sat 6 mrad short of its reference, held beyond its dead zone (u ~ 0.2) against its load
+but short of its breakaway, creeping at 2-5 mrad/s, for over 3 s (the contour hybrid on a
+ramp stroke, 2.7 m in 8 s, rising boom), and the stall check alone tripped a healthy machine;
+a joint that is stuck falls behind a moving reference by 10 mrad within a second at the
+slowest joint rates the tasks drive (grading's boom, ~0.01 rad/s), and is then judged as
+before. A stuck angle sensor shows as a hard stall (the controller opens
 the valve fully while the reading stands still; the tracking error can stay small where the
 reference turns); a failed pump as a tracking error. What the monitor cannot see: a sensor
 that is wrong but moves plausibly (an offset), which the controller tracks as truth.
@@ -57,18 +65,20 @@ FloatArray = np.ndarray
 
 @dataclass(frozen=True)
 class MotionLimits:
-    """max_error: rad; error_time, stall_time, hard_stall_time: s; hard_command: command
-    units (see the module docstring)."""
+    """max_error, stall_lead: rad; error_time, stall_time, hard_stall_time: s; hard_command:
+    command units (see the module docstring)."""
 
     max_error: float = 0.15
     error_time: float = 0.25
     stall_time: float = 3.0
     hard_command: float = 0.4
     hard_stall_time: float = 0.6
+    stall_lead: float = 0.01
 
     def __post_init__(self) -> None:
         if not (
             self.max_error > 0.0
+            and 0.0 <= self.stall_lead < self.max_error
             and self.error_time >= 0.0
             and 0.0 < self.hard_stall_time <= self.stall_time
             and 0.0 < self.hard_command <= 1.0
@@ -86,6 +96,7 @@ class MotionLimits:
             stall_time=sec.number("stall_time", d.stall_time, gt=0.0),
             hard_command=sec.number("hard_command", d.hard_command, gt=0.0, le=1.0),
             hard_stall_time=sec.number("hard_stall_time", d.hard_stall_time, gt=0.0),
+            stall_lead=sec.number("stall_lead", d.stall_lead, ge=0.0),
         )
         sec.done()
         return out
@@ -132,7 +143,7 @@ class MotionMonitor:
         (per joint in Python floats, one loop: the same comparisons and differences as on
         arrays)."""
         lim = self.limits
-        max_error, hard_command = lim.max_error, lim.hard_command
+        max_error, hard_command, stall_lead = lim.max_error, lim.hard_command, lim.stall_lead
         leads, u_list = floats(lead), floats(u_applied)
         if start.phase is StartPhase.FOLLOWING:
             waiting = np.asarray(start.waiting, dtype=bool).tolist()
@@ -155,7 +166,7 @@ class MotionMonitor:
                 error_since[i] = nan
             elif isnan(error_since[i]):
                 error_since[i] = t
-            if not stalled:
+            if not (stalled and e > stall_lead):
                 stall_since[i] = nan
             elif isnan(stall_since[i]):
                 stall_since[i] = t

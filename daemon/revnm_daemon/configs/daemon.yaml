@@ -47,4 +47,5 @@ control:                      # revnm.control.ControlLoop.from_config
   # Optional sections, defaults documented in revnm.control: approach, limits, start, checks,
   # estimator and the motion monitor (stuck sensor or valve, failed pump: a latched fault):
   # monitor: {max_error: 0.15, error_time: 0.25, stall_time: 3.0, hard_command: 0.4,
-  #           hard_stall_time: 0.6}   # rad, s, s, |u|, s (revnm.control.motion_monitor)
+  #           hard_stall_time: 0.6, stall_lead: 0.01}   # rad, s, s, |u|, s, rad
+  #           (revnm.control.motion_monitor)
