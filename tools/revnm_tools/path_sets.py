@@ -8,8 +8,8 @@ Three named sets (``revnm-evaluate --path-set NAME``; ``all`` is their union in 
 - ``held_out``: paths of other kinds the tuner never saw (:data:`HELD_OUT`): a constant-height
   grading stroke, a vertical wall stroke, a large slow circle low in the workspace, a small
   fast circle, a figure eight, two strokes near the joint speed limits (one arm-limited,
-  horizontal; one boom-limited, diagonal and shorter than 3 s) and a digging pass unlike the
-  shipped one. Table 2 reports them apart from the tuning set: a controller tuned on the
+  horizontal; one boom-limited, diagonal and shorter than 3 s), a slow ramp stroke (a sloped
+  grading pass) and a digging pass unlike the shipped one. Table 2 reports them apart from the tuning set: a controller tuned on the
   circles must not be judged on the circles alone.
 - ``shipped``: the line and the digging pass the evaluation had before the split. Neither the
   tuner nor the held-out goals use them; they stay so earlier tables can be compared.
@@ -99,6 +99,11 @@ HELD_OUT: dict[str, Shape] = {
         "line", ((1.0, 0.82), (-0.2, -0.38)),
         note="diagonal stroke down and in, 1.7 R, as fast as the boom's rate limit allows "
              "(FAST_RATE_SHARE; 2.35 s on the 39 t: a path shorter than 3 s)",
+    ),
+    "ramp": Shape(
+        "line", ((1.5, 0.62), (-1.2, -0.28)), duration=8.0,
+        note="ramp stroke: 2.85 R down and in at a 1:3 slope in 8 s, rest to rest (a sloped "
+             "grading pass; the boom rises slowly and comes to rest against its load)",
     ),
     "dig_pass": Shape(
         "spline", ((1.8, 0.62), (1.4, -0.68), (0.2, -1.08), (-0.9, -0.88), (-1.3, 0.52)),
