@@ -196,9 +196,13 @@ _SWITCH = [
     Param("compensation_switch.boom", 0.0, 1.0, log=False),
     Param("compensation_switch.arm", 0.0, 1.0, log=False),
 ]
+_DEAD_ZONE_INVERSE = tuple(k for k in CONTROLLER_KINDS if k != "pd")
+"""The kinds with a dead-zone inverse (whose contour variant tunes its switch)."""
 BOXES.update(
     {
-        f"{k}{CONTOUR}": (_SWITCH if k != "pd" else []) + _CONTOUR + BOXES[f"{k}{DAMPED}"]
+        f"{k}{CONTOUR}": (_SWITCH if k in _DEAD_ZONE_INVERSE else [])
+        + _CONTOUR
+        + BOXES[f"{k}{DAMPED}"]
         for k in CONTROLLER_KINDS
     }
 )
@@ -249,7 +253,9 @@ def _bases() -> dict[str, dict[str, Any]]:
     damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
     switch = {"compensation_switch": {"boom": 0.0, "arm": 0.0}}  # (the paper's: on the PD sum)
     contoured = {
-        f"{k}{CONTOUR}": dict(v, **damping, **contour, **(switch if k != "pd" else {}))
+        f"{k}{CONTOUR}": dict(
+            v, **damping, **contour, **(switch if k in _DEAD_ZONE_INVERSE else {})
+        )
         for k, v in bases.items()
     }
     return {**bases, **damped, **contoured}
