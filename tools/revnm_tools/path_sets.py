@@ -9,8 +9,8 @@ Three named sets (``revnm-evaluate --path-set NAME``; ``all`` is their union in 
   grading stroke, a vertical wall stroke, a large slow circle low in the workspace, a small
   fast circle, a figure eight, two strokes near the joint speed limits (one arm-limited,
   horizontal; one boom-limited, diagonal and shorter than 3 s), a slow ramp stroke (a sloped
-  grading pass) and a digging pass unlike the shipped one. Table 2 reports them apart from the tuning set: a controller tuned on the
-  circles must not be judged on the circles alone.
+  grading pass) and a digging pass unlike the shipped one. Table 2 reports them apart from the
+  tuning set: a controller tuned on the circles must not be judged on the circles alone.
 - ``shipped``: the line and the digging pass the evaluation had before the split. Neither the
   tuner nor the held-out goals use them; they stay so earlier tables can be compared.
 
