@@ -100,7 +100,6 @@ class ContourFeedback:
         self._limit = self.limit.tolist()
         self._cutoff = self.cutoff.tolist()
         self._filtering = any(c > 0.0 for c in self._cutoff)
-        self._alpha: dict[float, list[float | None]] = {}  # dt -> the low pass's step per joint
         self.reset()
 
     @property
@@ -172,16 +171,10 @@ class ContourFeedback:
         if not self._filtering or previous is None or dt <= 0.0:
             self.filtered = list(move)
             return move
-        alpha = self._alpha.get(dt)
-        if alpha is None:
-            if len(self._alpha) >= 64:
-                self._alpha.clear()
-            alpha = self._alpha[dt] = [
-                1.0 - math.exp(-2.0 * math.pi * c * dt) if c > 0.0 else None for c in self._cutoff
-            ]
         self.filtered = [
-            d if a is None else y + a * (d - y)  # cutoff 0: dq itself, not y + (d - y)
-            for y, a, d in zip(previous, alpha, move, strict=True)
+            # cutoff 0: dq itself, not y + (d - y)
+            y + (1.0 - math.exp(-2.0 * math.pi * c * dt)) * (d - y) if c > 0.0 else d
+            for y, c, d in zip(previous, self._cutoff, move, strict=True)
         ]
         return self.filtered
 
