@@ -5,9 +5,9 @@
 # with dead-zone compensation, the hybrid RevNM controller, PD-comp and the hybrid with the
 # damping option, and both with damping and contour feedback, each with its tuned gains) runs
 # on every path: the tuning set (both circles
-# of the paper: the only paths the gain search saw), the held-out set (eight paths of other
-# kinds: grading, wall, circles large and small, figure eight, fast and short strokes, a
-# second digging pass) and the shipped line and digging pass; three HIL seeds on a clean
+# of the paper, a fast lift stroke and a slow S curve: the only paths the gain search saw), the
+# held-out set (nine paths of other kinds: grading, wall, circles large and small, figure eight,
+# fast and short strokes, a ramp, a second digging pass) and the shipped line and digging pass; three HIL seeds on a clean
 # network, then one with 5 % loss and 10 +- 5 ms jitter. The tables are printed; report.json,
 # table.md, figures and the runs' telemetry go to out/evaluation/ and out/evaluation-net5/.
 set -euo pipefail

@@ -57,8 +57,9 @@ GOALS = {
     "train_seconds": 600.0,
 }
 TABLE2_SETS = ("tuning", "shipped")
-"""The machine's Table 2 (the goals' paths): the paper's two circles, the line and the dig pass
-(placed in its workspace); the held-out paths are reported beside them."""
+"""The machine's Table 2 (the goals' paths): the tuning set (the paper's two circles and two
+strokes), the line and the dig pass (placed in its workspace); the held-out paths are reported
+beside them."""
 CONTROLLERS = ("pd", "pd_compensated", "hybrid", "pd_compensated_damped", "hybrid_damped")
 """Tuned and evaluated by the benchmark: the paper's three, and PD-comp and the hybrid with the
 damping option (revnm.control.damping), so that the table shows what the model buys apart from

@@ -31,6 +31,28 @@ def test_the_tuner_scores_exactly_the_tuning_set() -> None:
     assert not held & set(path_sets.PATH_SETS["shipped"])
     assert list(ev.PATHS) == list(path_sets.paths_of("all"))  # every set's path is a bench path
     assert path_sets.set_of("grading") == "held_out" and path_sets.set_of("line") == "shipped"
+    assert path_sets.set_of("lift_stroke") == "tuning"
+
+
+def test_the_tuning_set_starts_joints_from_rest_slowly_and_drives_them_near_their_limits() -> None:
+    """The tuning set's strokes are what the circles lack: a joint near its rate limit (the
+    lift stroke) and slow joints from rest (the S curve, both joints below a third of their
+    limits), rest to rest; none of them is a held-out path moved or renamed."""
+    ctx = ev.default_context()
+    limit = derive_defaults(ctx.machine).collection_max_rate
+    assert path_sets.TUNING[:2] == path_sets.PAPER_CIRCLES
+    fast = ev._peak_joint_rates(ctx, ev.PATHS["lift_stroke"])
+    assert max(fast[j] / limit[j] for j in limit) >= 0.95 * path_sets.FAST_RATE_SHARE
+    slow = ev._peak_joint_rates(ctx, ev.PATHS["s_curve"])
+    assert max(slow[j] / limit[j] for j in limit) < 1 / 2.0
+    for name in path_sets.TUNING_SHAPES:
+        task = ev.build_task(ev.PATHS[name], ctx)
+        for tau in (0.0, task.duration):
+            assert np.allclose(task.sample(tau).qd, 0.0), (name, tau)
+        mine = ev.reference_path(task, 0.05)
+        for other in path_sets.HELD_OUT:
+            theirs = ev.reference_path(ev.build_task(ev.PATHS[other], ctx), 0.05)
+            assert np.max(polyline_distance(mine, theirs)) > 0.3, (name, other)
 
 
 def test_select_paths_by_set_and_by_name() -> None:
@@ -68,14 +90,14 @@ def test_held_out_paths_are_varied_valid_and_inside_the_39t_workspace() -> None:
 
 
 def test_the_bench_paths_are_the_workspace_placement_and_the_fast_strokes_near_the_limit() -> None:
-    """On the 39 t, the held-out set around the paper's simulation circle is what
-    held_out_paths derives (the fast strokes' durations from the joint rate limits the
+    """On the 39 t, the held-out set and the tuning strokes around the paper's simulation
+    circle are what placed_paths derives (the fast strokes' durations from the joint rate limits the
     controller side knows); the fastest joint of each fast stroke peaks at FAST_RATE_SHARE of
     its limit (within the 0.05 s rounding of the duration)."""
     ctx = ev.default_context()
     center = tuple(SIMULATION_CIRCLE["center"])
-    derived = ev.held_out_paths(ctx, center, float(SIMULATION_CIRCLE["radius"]))
-    assert derived == {k: ev.PATHS[k] for k in path_sets.HELD_OUT}
+    derived = ev.placed_paths(ctx, center, float(SIMULATION_CIRCLE["radius"]))
+    assert derived == {k: ev.PATHS[k] for k in path_sets.PLACED}
     limit = derive_defaults(ctx.machine).collection_max_rate
     for name in ev.BENCH_FAST_DURATIONS:
         peak = ev._peak_joint_rates(ctx, ev.PATHS[name])
@@ -83,16 +105,16 @@ def test_the_bench_paths_are_the_workspace_placement_and_the_fast_strokes_near_t
         assert 0.95 * path_sets.FAST_RATE_SHARE <= share <= path_sets.FAST_RATE_SHARE, (name, peak)
     # the workspace placement on the 39 t (its simulation circle 3 mm off the paper's) agrees
     placed = ev.workspace_paths(ctx)
-    for name in path_sets.HELD_OUT:
+    for name in path_sets.PLACED:
         a = ev.reference_path(ev.build_task(placed[name], ctx), 0.05)
         b = ev.reference_path(ev.build_task(ev.PATHS[name], ctx), 0.05)
         assert np.max(polyline_distance(a, b)) < 0.02, name
 
 
-def test_a_held_out_path_that_fits_nowhere_is_named() -> None:
+def test_a_placed_path_that_fits_nowhere_is_named_with_its_set() -> None:
     ctx = ev.default_context()
-    with pytest.raises(ValueError, match="held-out path grading"):
-        ev.held_out_paths(ctx, (30.0, 0.0), 1.0)  # out of reach wherever it shrinks
+    with pytest.raises(ValueError, match="tuning path lift_stroke"):
+        ev.placed_paths(ctx, (30.0, 0.0), 1.0)  # out of reach wherever it shrinks
 
 
 # --- the start rule ---------------------------------------------------------------------------

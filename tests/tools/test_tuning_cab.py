@@ -92,7 +92,7 @@ async def test_tuning_against_a_cab_stops_on_its_machine_minutes(tmp_path: Path)
     machine = load_machine()
     assert t["machine"] == machine.name and t["machine_digest"] == machine.digest
     assert t["stopped"] == "budget" and t["budget_minutes"] == 1.5 and t["cab"] == cab[1]
-    # an evaluation (both circles) is ~1.1 machine minutes: a second would not fit in 1.5
+    # an evaluation (the tuning set) is over a machine minute: a second would not fit in 1.5
     record = json.loads((out / "pd.json").read_text())
     spent = [e["machine_s"] for e in record["evaluations"]]
     assert t["evaluations"] == len(spent) >= 1 and all(s > 20.0 for s in spent), spent

@@ -57,11 +57,14 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
 def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     for kind in ("pd", "pd_compensated", "hybrid"):
         contour = BOXES[f"{kind}_contour"]
-        # its own first (refined first): the dead-zone inverse's switch where there is one
+        # its own first (refined first): the joint integral, then the dead-zone inverse's
+        # switch where there is one
         switch = [] if kind == "pd" else ["compensation_switch.boom", "compensation_switch.arm"]
-        own = len(switch) + 4
+        own = 2 + len(switch) + 4
         assert contour[own:] == BOXES[f"{kind}_damped"]
         assert [p.key for p in contour[:own]] == [
+            "ki.boom",
+            "ki.arm",
             *switch,
             "contour_gain.boom",
             "contour_gain.arm",
@@ -69,6 +72,8 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
             "contour_limit.*",
         ]
         assert ("compensation_switch" in BASES[f"{kind}_contour"]) == (kind != "pd")
+        assert BASES[f"{kind}_contour"]["ki"] == {"boom": 3.0, "arm": 3.0}
+        assert "ki" not in BASES[f"{kind}_damped"]  # damping alone
         assert kind_of(f"{kind}_contour") == kind
         assert parent_of(f"{kind}_contour") == f"{kind}_damped"
         assert parent_of(f"{kind}_damped") == kind and parent_of(kind) is None
@@ -76,6 +81,7 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     section = controller_section(kind_of("pd_compensated_contour"), params, [0.5] * len(params))
     controller = controller_from_config(section, load_machine())
     assert controller.contour is not None and "contour" in controller.component_names
+    assert controller.integrator is not None and "integral" in controller.component_names
     np.testing.assert_allclose(controller.contour.gain, [2.0**0.5] * 2, rtol=1e-5)
     np.testing.assert_allclose(controller.switch, [0.5, 0.5])
 

@@ -40,9 +40,10 @@ direction of travel, :func:`revnm_tools.metrics.polyline_projection`) of the cou
 
 Path sets (:mod:`revnm_tools.path_sets`, ``--path-set tuning|held_out|shipped|all``, default
 all; ``--paths`` names any path, with a set: added to it): the tuning set is what the tuner's
-objective scores (the paper's circles), the held-out set eight paths of other kinds it never
-sees (grading stroke, wall, large slow circle, small fast circle, figure eight, two strokes
-near the joint rate limits, one of them 2.35 s, a second digging pass), the shipped set the
+objective scores (the paper's circles, a fast lift stroke and a slow S curve), the held-out set
+nine paths it never sees (grading stroke, wall, large slow circle, small fast circle, figure
+eight, two strokes near the joint rate limits, one of them 2.35 s, a slow ramp, a second
+digging pass), the shipped set the
 line and dig of before. Table 2 reports each set in its own table.
 
 Seeds (``--seeds 0 1 2``; ``--seed N`` alone is one): every run once per HIL seed (noise and
@@ -64,9 +65,9 @@ with the user's daemon config (``--base-config``, default the shipped one) patch
 run (task, controller, ``--machine``, ``--commissioning``); the same metrics from that
 daemon's telemetry (a real cab keeps no record); the paths of :func:`workspace_paths` (the
 paper's circles scaled and placed in the machine's soft-limit workspace, the line, the digging
-pass and the held-out set relative to them, the fast strokes timed from the commissioned joint
-rate limits); an operator release ends the matrix with the runs done. Without ``--cab`` the
-bench runs the shipped 39 t on :data:`PATHS`, as published.
+pass, the tuning strokes and the held-out set relative to them, the fast strokes timed from the
+commissioned joint rate limits); an operator release ends the matrix with the runs done. Without
+``--cab`` the bench runs the shipped 39 t on :data:`PATHS`, as published.
 
 Usage:
   tools/evaluate.py [--controllers pd pd_compensated hybrid] [--path-set held_out]
@@ -132,8 +133,8 @@ from revnm_tools.metrics import (
     rmse_trajectory,
 )
 from revnm_tools.path_sets import (
-    HELD_OUT,
     PATH_SETS,
+    PLACED,
     SET_NAMES,
     paths_of,
     place,
@@ -176,14 +177,18 @@ PATHS: dict[str, dict[str, Any]] = {
         ],
     },
 }
-BENCH_FAST_DURATIONS: dict[str, float] = {"fast_stroke": 5.45, "short_stroke": 2.35}
-"""s: the 39 t's rate-derived durations of the fast strokes (:func:`held_out_paths` derives
+BENCH_FAST_DURATIONS: dict[str, float] = {
+    "fast_stroke": 5.45,
+    "short_stroke": 2.35,
+    "lift_stroke": 4.3,
+}
+"""s: the 39 t's rate-derived durations of the fast strokes (:func:`placed_paths` derives
 the same from the joint rate limits; a test checks it)."""
 PATHS.update(
     {
         name: {**place(shape, tuple(SIMULATION_CIRCLE["center"]), 1.0),
                **({"duration": BENCH_FAST_DURATIONS[name]} if name in BENCH_FAST_DURATIONS else {})}
-        for name, shape in HELD_OUT.items()
+        for name, shape in PLACED.items()
     }
 )  # fmt: skip
 PATHS = {k: PATHS[k] for k in paths_of("all")}
@@ -308,7 +313,7 @@ def workspace_paths(ctx: MachineContext) -> dict[str, dict[str, Any]]:
             raise ValueError(f"{ctx.machine.name}: no place in the workspace for the {name}")
         out.update(shapes)
     sim = out["simulation_circle"]
-    out.update(held_out_paths(ctx, tuple(sim["center"]), float(sim["radius"])))
+    out.update(placed_paths(ctx, tuple(sim["center"]), float(sim["radius"])))
     return {k: out[k] for k in paths_of("all")}
 
 
@@ -317,18 +322,19 @@ HELD_OUT_SCALES = tuple(1.0 - 0.05 * k for k in range(11))
 :data:`WORKSPACE_MARGIN` as designed (towards the simulation circle's centre; 1 on the 39 t)."""
 
 
-def held_out_paths(
+def placed_paths(
     ctx: MachineContext, center: tuple[float, float], radius: float
 ) -> dict[str, dict[str, Any]]:
-    """The held-out set (:data:`revnm_tools.path_sets.HELD_OUT`) on ``ctx``'s machine, placed
-    relative to its simulation circle (``center`` m, ``radius`` m), each shrunk by the first
-    of :data:`HELD_OUT_SCALES` that keeps :data:`WORKSPACE_MARGIN`; the fast strokes' durations
-    from the joint rate limits the controller side knows (``collection_max_rate`` of
-    :func:`revnm.control.derived.derive_defaults`: description and commissioning file, never
-    the ``plant`` section). Raises ValueError naming the path that fits nowhere."""
+    """The held-out set and the tuning set's strokes (:data:`revnm_tools.path_sets.PLACED`) on
+    ``ctx``'s machine, placed relative to its simulation circle (``center`` m, ``radius`` m),
+    each shrunk by the first of :data:`HELD_OUT_SCALES` that keeps :data:`WORKSPACE_MARGIN`; the
+    fast strokes' durations from the joint rate limits the controller side knows
+    (``collection_max_rate`` of :func:`revnm.control.derived.derive_defaults`: description and
+    commissioning file, never the ``plant`` section). Raises ValueError naming the path that
+    fits nowhere."""
     limit = dict(derive_defaults(ctx.machine, ctx.commissioning).collection_max_rate)
     out: dict[str, dict[str, Any]] = {}
-    for name, shape in HELD_OUT.items():
+    for name, shape in PLACED.items():
         for scale in HELD_OUT_SCALES:
             cfg = place(shape, center, radius, scale)
             if cfg.get("duration", 0.0) is None:
@@ -342,7 +348,8 @@ def held_out_paths(
                 break
         else:
             raise ValueError(
-                f"{ctx.machine.name}: the held-out path {name} ({shape.note}) fits nowhere in "
+                f"{ctx.machine.name}: the {set_of(name).replace('_', '-')} path {name} "
+                f"({shape.note}) fits nowhere in "
                 f"the workspace (keeping {WORKSPACE_MARGIN} of each soft range)"
             )
     return out
@@ -1369,7 +1376,7 @@ def main(argv: list[str] | None = None) -> int:
         "--path-set",
         choices=SET_NAMES,
         default=None,
-        help="a named set of paths (revnm_tools.path_sets): tuning (the tuner's circles), "
+        help="a named set of paths (revnm_tools.path_sets): tuning (what the tuner scores), "
         "held_out (never tuned on), shipped (line, dig) or all (default, when no --paths)",
     )
     parser.add_argument(

@@ -2,25 +2,27 @@
 
 Three named sets (``revnm-evaluate --path-set NAME``; ``all`` is their union in this order):
 
-- ``tuning``: the paper's two circles, the only paths the gain search
-  (:mod:`revnm_tools.tuning`, its ``OBJECTIVE_PATHS``) scores. One definition: the tuner
-  takes its objective's paths from :data:`PATH_SETS` ``["tuning"]``.
+- ``tuning``: the paper's two circles and two strokes of the tuning set's own
+  (:data:`TUNING_SHAPES`: a fast lift up and in near the rate limits, a slow S curve from
+  rest), the only paths the gain search (:mod:`revnm_tools.tuning`, its ``OBJECTIVE_PATHS``)
+  scores. One definition: the tuner takes its objective's paths from :data:`PATH_SETS`
+  ``["tuning"]``.
 - ``held_out``: paths of other kinds the tuner never saw (:data:`HELD_OUT`): a constant-height
   grading stroke, a vertical wall stroke, a large slow circle low in the workspace, a small
   fast circle, a figure eight, two strokes near the joint speed limits (one arm-limited,
   horizontal; one boom-limited, diagonal and shorter than 3 s), a slow ramp stroke (a sloped
   grading pass) and a digging pass unlike the shipped one. Table 2 reports them apart from the
-  tuning set: a controller tuned on the circles must not be judged on the circles alone.
+  tuning set: a controller must not be judged on the paths it was tuned on.
 - ``shipped``: the line and the digging pass the evaluation had before the split. Neither the
   tuner nor the held-out goals use them; they stay so earlier tables can be compared.
 
-Geometry (all machines alike, as :func:`revnm_tools.evaluation.workspace_paths` places the
-line and the dig): every held-out point is given relative to the simulation circle as placed
-in the machine's workspace, centre ``c`` plus ``R`` (its radius, 1 m on the 39 t) times the
-offset here; durations are s and stay the same on every machine (like the paper's angular
-rates, so speeds scale with ``R``), except the fast strokes', which follow from the joint rate
-limits the controller side knows (:data:`FAST_RATE_SHARE`). On the 39 t bench the result is
-:data:`revnm_tools.evaluation.PATHS` exactly (a test checks it).
+Geometry (all machines alike, as :func:`revnm_tools.evaluation.workspace_paths` places the line
+and the dig): every point of a held-out path or a tuning stroke is given relative to the
+simulation circle as placed in the machine's workspace, centre ``c`` plus ``R`` (its radius, 1 m
+on the 39 t) times the offset here; durations are s and stay the same on every machine (like the
+paper's angular rates, so speeds scale with ``R``), except the fast strokes', which follow from
+the joint rate limits the controller side knows (:data:`FAST_RATE_SHARE`). On the 39 t bench the
+result is :data:`revnm_tools.evaluation.PATHS` exactly (a test checks it).
 """
 
 from __future__ import annotations
@@ -30,8 +32,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-TUNING: tuple[str, ...] = ("simulation_circle", "experiment_circle")
-"""The tuner's objective paths (see :mod:`revnm_tools.tuning`)."""
+PAPER_CIRCLES: tuple[str, ...] = ("simulation_circle", "experiment_circle")
+"""The paper's two circles, the tuning set's first paths."""
 SHIPPED_EXTRA: tuple[str, ...] = ("line", "dig")
 """The line and digging pass shipped before the split: neither tuning nor held out."""
 
@@ -113,6 +115,29 @@ HELD_OUT: dict[str, Shape] = {
     ),
 }
 """The held-out paths (see the module doc), by name."""
+
+TUNING_SHAPES: dict[str, Shape] = {
+    "lift_stroke": Shape(
+        "line", ((1.3, -0.95), (-0.5, 0.85)),
+        note="diagonal stroke up and in, 2.5 R, as fast as the joint rate limits allow "
+             "(FAST_RATE_SHARE): the boom lifting its load near its limit, from rest",
+    ),
+    "s_curve": Shape(
+        "spline", ((-1.4, -0.25), (-0.5, -0.75), (0.6, -0.35), (1.6, -0.8)),
+        times=(0.0, 3.5, 6.5, 10.0),
+        note="slow S curve low in the workspace, near to far, rest to rest in 10 s: "
+             "joints that start slowly and reverse",
+    ),
+}
+"""The tuning set's own strokes beside the paper's circles (placed like :data:`HELD_OUT`).
+Why: the circles alone never start a joint slowly from rest nor drive one near its rate
+limit, and gains tuned on them left the feedforward and the dead-zone inverse short where
+the held-out strokes need them (docs/PRECISION.md). Kinds the held-out set also has (a fast
+stroke, a slow start), never its paths: other places, directions and shapes."""
+TUNING: tuple[str, ...] = (*PAPER_CIRCLES, *TUNING_SHAPES)
+"""The tuner's objective paths (see :mod:`revnm_tools.tuning`)."""
+PLACED: dict[str, Shape] = {**TUNING_SHAPES, **HELD_OUT}
+"""Every path given relative to the simulation circle, by name."""
 
 PATH_SETS: dict[str, tuple[str, ...]] = {
     "tuning": TUNING,

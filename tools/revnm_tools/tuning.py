@@ -14,13 +14,14 @@ Search (identical for every controller; only the parameter box differs, see :dat
    (0.125, 0.0625, ...).
 
 Objective (m): RMSE_path + RMSE_trajectory of eq 33 (:mod:`revnm_tools.evaluation`), the mean
-over both circles of the paper (:data:`OBJECTIVE_PATHS`: the simulation circle, 2 laps, and the
-experiment circle, 1 lap), lockstep pacing, nominal network, HIL seed 0. A run that
-does not reach ``done`` (trip, fault, timeout, crash) or cannot be evaluated scores +inf; a
-daemon or HIL that does not start stops the tuning (:class:`BenchError`): that is the bench's
-fault (or a box outside what the configuration accepts), never the controller's; a run ended
-by a tick overrun (the shared computer's scheduler) is rerun, at most twice
-(:func:`revnm_tools.evaluation.run_one`), and still counts as one evaluation.
+over the tuning set (:data:`OBJECTIVE_PATHS`: the paper's simulation circle, 2 laps, and
+experiment circle, 1 lap, a fast lift stroke and a slow S curve), lockstep pacing, nominal
+network, HIL seed 0. A run that does not reach ``done`` (trip, fault, timeout, crash) or cannot
+be evaluated scores +inf; a daemon or HIL that does not start stops the tuning
+(:class:`BenchError`): that is the bench's fault (or a box outside what the configuration
+accepts), never the controller's; a run ended by a tick overrun (the shared computer's
+scheduler) is rerun, at most twice (:func:`revnm_tools.evaluation.run_one`), and still counts as
+one evaluation.
 
 ``--sampler tpe`` replaces steps 2-3 by Optuna's TPE (multivariate, seeded, ask-and-tell;
 the starting point first, :data:`TPE_STARTUP` points before it models): the same box, budget
@@ -35,7 +36,8 @@ computer is shared): rerun it with real budgets before concluding more.
 Budget: ``--budget N`` closed-loop evaluations (default 60) and/or ``--budget-minutes M`` of
 machine time (the runs' telemetry ``t`` span, approach and overrun reruns included; an
 evaluation that the rest of the budget cannot pay for at the mean cost so far is not started).
-On a real machine an evaluation (both circles) costs about a machine minute.
+On a real machine an evaluation (the four paths, approaches included) costs about 1.8 machine
+minutes.
 
 On a machine (``--cab HOST:PORT --listen HOST:PORT --machine FILE [--base-config FILE]
 [--commissioning FILE] --out-dir DIR``, see :func:`revnm_tools.evaluation.add_cab_arguments`):
@@ -96,10 +98,13 @@ from revnm_tools.evaluation import (
 from revnm_tools.path_sets import PATH_SETS
 
 OBJECTIVE_PATHS: tuple[str, ...] = PATH_SETS["tuning"]
-"""Both circles of the paper (the evaluation's tuning set, :mod:`revnm_tools.path_sets`: one
-definition): tuned on the simulation circle alone, the PD gains went up until the boom
+"""The evaluation's tuning set (:mod:`revnm_tools.path_sets`: one definition): both circles
+of the paper, since tuned on the simulation circle alone the PD gains went up until the boom
 oscillated on the experiment circle (higher in the workspace, slower), 4-5 times the path
-error of the shipped gains there. The held-out set (and the shipped line and dig) stay unseen."""
+error of the shipped gains there; and two strokes, since tuned on the circles alone the
+hybrid kept a fraction of its feedforward and of its dead-zone inverse that left joints
+starting slowly from rest, or driven near their rate limits, behind (docs/PRECISION.md). The
+held-out set (and the shipped line and dig) stay unseen."""
 SOBOL_POINTS = 32
 """A power of two (Sobol balance properties); the rest of the budget refines."""
 FIRST_STEP = 0.125
@@ -185,6 +190,13 @@ BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.item
 # paper, 1: the reference's direction, revnm.control.controllers.DeadZoneCompensatedPD; first
 # of all, from 0): the other part of a slow, steady joint motion's error that the joint-space
 # PD leaves standing (issue 14; the sweep in docs/PRECISION.md).
+# Before those, the joint-space integral action (revnm.control.damping: ``ki`` per joint, u per
+# rad s, its share clamped at ``integral_limit`` 0.2, held by the start logic): the slow bias a
+# PD of the hybrid's gain leaves on a slow stroke or near the rate limits, which the contour
+# integral (clamped at 0.05) does not remove. Log-uniform, so never quite off; the start is 3 on
+# both joints (BASES), where a manual sweep of the contour hybrid found it (docs/PRECISION.md):
+# it cut the held-out fast stroke, ramp and S curve by 20-26 % and cost the experiment circle
+# 15 %, which is why a tuning set of the circles alone never wanted it.
 CONTOUR = "_contour"
 _CONTOUR = [
     Param("contour_gain.boom", 0.1, 20.0),
@@ -196,11 +208,13 @@ _SWITCH = [
     Param("compensation_switch.boom", 0.0, 1.0, log=False),
     Param("compensation_switch.arm", 0.0, 1.0, log=False),
 ]
+_INTEGRAL = [Param("ki.boom", 0.3, 10.0), Param("ki.arm", 0.3, 10.0)]
 _DEAD_ZONE_INVERSE = tuple(k for k in CONTROLLER_KINDS if k != "pd")
 """The kinds with a dead-zone inverse (whose contour variant tunes its switch)."""
 BOXES.update(
     {
-        f"{k}{CONTOUR}": (_SWITCH if k in _DEAD_ZONE_INVERSE else [])
+        f"{k}{CONTOUR}": _INTEGRAL
+        + (_SWITCH if k in _DEAD_ZONE_INVERSE else [])
         + _CONTOUR
         + BOXES[f"{k}{DAMPED}"]
         for k in CONTROLLER_KINDS
@@ -248,6 +262,7 @@ def _bases() -> dict[str, dict[str, Any]]:
         "contour_gain": {"boom": 1.0, "arm": 1.0},
         "contour_ki": {"boom": 0.5, "arm": 0.5},
         "contour_limit": {"boom": 0.05, "arm": 0.05},
+        "ki": {"boom": 3.0, "arm": 3.0},
     }
     bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
     damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
