@@ -1,8 +1,8 @@
 # Tuned hybrid controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid --budget 60 --seed 0 --start tuned).
 # Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
 # Budget: 60 closed-loop evaluations. Box: kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2].
-# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 48, mean path 1.18 cm, mean trajectory 2.71 cm. Date: 2026-12-15; wall time 3.4 min. Log: hybrid.json
+# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
+# Best: evaluation 44, mean path 1.80 cm, mean trajectory 2.79 cm. Date: 2026-12-17; wall time 6.0 min. Log: hybrid.json
 name: hybrid
 controller:
   kind: hybrid
@@ -14,7 +14,7 @@ controller:
     arm: 0.177828
   scale:
     boom: 0.75
-    arm: 0.375
+    arm: 0.5
   k1:
     boom: 0.6
     arm: 0.6
@@ -29,12 +29,18 @@ controller:
   preview: 0.0
 daemon: {}
 tuning:
-  objective_m: 0.0389
-  path_m: 0.01184
-  trajectory_m: 0.02706
-  evaluation: 48
+  objective_m: 0.04589
+  path_m: 0.01803
+  trajectory_m: 0.02787
+  evaluation: 44
   budget: 60
+  evaluations: 60
+  machine_minutes: 112.87
+  stopped: budget
+  sampler: sobol
   seed: 0
   repeats: 1
   start: tuned
+  machine: excavator-39t
+  machine_digest: 4e14097d1898849a382704264a517b57371cd4569a32618bd728e68e348d863d
   model_sha256: d83ca92f6d0524315356ed03a0c3a6190288296f14bde996ce6ae403c50e9819

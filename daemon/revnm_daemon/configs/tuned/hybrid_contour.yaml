@@ -1,13 +1,16 @@
-# Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 100 --seed 0 --start tuned).
+# Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 60 --seed 0 --start tuned).
 # Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 100 closed-loop evaluations. Box: compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.05, 10] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
-# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 73, mean path 1.06 cm, mean trajectory 2.38 cm. Date: 2026-12-17; wall time 11.4 min. Log: hybrid_contour.json
+# Budget: 60 closed-loop evaluations. Box: ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.05, 10] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
+# Best: evaluation 59, mean path 1.25 cm, mean trajectory 2.26 cm. Date: 2026-12-17; wall time 5.4 min. Log: hybrid_contour.json
 name: hybrid_contour
 controller:
   kind: hybrid
+  ki:
+    boom: 4.650301
+    arm: 3.0
   compensation_switch:
-    boom: 0.0625
+    boom: 0.0
     arm: 0.0
   contour_gain:
     boom: 0.515669
@@ -23,10 +26,10 @@ controller:
     arm: 10.031105
   kd:
     boom: 0.632456
-    arm: 0.1
+    arm: 0.177828
   scale:
     boom: 0.75
-    arm: 0.375
+    arm: 0.5
   k1:
     boom: 0.6
     arm: 0.6
@@ -47,13 +50,13 @@ controller:
     arm: 0.5
 daemon: {}
 tuning:
-  objective_m: 0.03439
-  path_m: 0.01056
-  trajectory_m: 0.02383
-  evaluation: 73
-  budget: 100
-  evaluations: 100
-  machine_minutes: 108.13
+  objective_m: 0.03507
+  path_m: 0.0125
+  trajectory_m: 0.02258
+  evaluation: 59
+  budget: 60
+  evaluations: 60
+  machine_minutes: 110.54
   stopped: budget
   sampler: sobol
   seed: 0
