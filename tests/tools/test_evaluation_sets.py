@@ -36,8 +36,8 @@ def test_the_tuner_scores_exactly_the_tuning_set() -> None:
 
 def test_the_tuning_set_starts_joints_from_rest_slowly_and_drives_them_near_their_limits() -> None:
     """The tuning set's strokes are what the circles lack: a joint near its rate limit (the
-    lift stroke) and slow joints from rest (the S curve, both joints below a third of their
-    limits), rest to rest; none of them is a held-out path moved or renamed."""
+    lift stroke) and slow joints from rest (the S curve, both joints below half their limits),
+    rest to rest; none of them is a held-out path moved or renamed."""
     ctx = ev.default_context()
     limit = derive_defaults(ctx.machine).collection_max_rate
     assert path_sets.TUNING[:2] == path_sets.PAPER_CIRCLES

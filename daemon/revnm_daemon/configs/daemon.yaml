@@ -44,6 +44,7 @@ control:                      # revnm.control.ControlLoop.from_config
     # pressure_cutoff (Hz, 0.5); hybrid only: disturbance_gain (u s/rad on the forward model's
     # unpredicted rate), disturbance_cutoff (Hz, 1); any kind: ki (u per rad s of integrated
     # error), integral_limit (its share of u, 0.2). Tuned variants: configs/tuned/*_damped.yaml
+    # (pressure feedback), configs/tuned/*_contour.yaml (pressure feedback and ki).
     # Contour feedback (revnm.control.contour, any kind): contour_gain, contour_ki,
     # contour_limit; pd_compensated and hybrid: compensation_switch (0..1, where the dead-zone
     # inverse takes its side from: 0 the PD sum as in the paper, 1 the reference's direction)
