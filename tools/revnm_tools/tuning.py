@@ -192,16 +192,21 @@ BOXES.update({f"{kind}{DAMPED}": box + _DAMPING for kind, box in list(BOXES.item
 # PD leaves standing (issue 14; the sweep in docs/PRECISION.md).
 # Before those, the joint-space integral action (revnm.control.damping: ``ki`` per joint, u per
 # rad s, its share clamped at ``integral_limit`` 0.2, held by the start logic): the slow bias a
-# PD of the hybrid's gain leaves on a slow stroke or near the rate limits, which the contour
-# integral (clamped at 0.05) does not remove. Log-uniform, so never quite off; the start is 3 on
-# both joints (BASES), where a manual sweep of the contour hybrid found it (docs/PRECISION.md):
-# it cut the held-out fast stroke, ramp and S curve by 20-26 % and cost the experiment circle
-# 15 %, which is why a tuning set of the circles alone never wanted it.
+# PD of the hybrid's gain leaves on a slow stroke or near the rate limits. Log-uniform, so never
+# quite off; the start is 3 on both joints (BASES; kp / ki of 3-7 s for the hybrid's kp), where
+# a manual sweep of the contour hybrid found it (docs/PRECISION.md): it cut the held-out fast
+# stroke, ramp and S curve by 20-26 % and cost the experiment circle 15 %, which is why a
+# tuning set of the circles alone never wanted it.
+# The contour integral's gain (u per rad s of the cross-track error mapped to the joints)
+# spans 0.5-100: a 1 cm bias across the path is about 1.5 mrad of joint motion at the 39 t's
+# reach, so removing it within a second or two takes 10-30, and the old box's top (10) with
+# its start (0.5: 0.0008 u per second for that bias) left it practically off. Its start is 10
+# (BASES).
 CONTOUR = "_contour"
 _CONTOUR = [
     Param("contour_gain.boom", 0.1, 20.0),
     Param("contour_gain.arm", 0.1, 20.0),
-    Param("contour_ki.*", 0.05, 10.0),
+    Param("contour_ki.*", 0.5, 100.0),
     Param("contour_limit.*", 0.01, 0.2),
 ]
 _SWITCH = [
@@ -260,7 +265,7 @@ def _bases() -> dict[str, dict[str, Any]]:
     }
     contour = {
         "contour_gain": {"boom": 1.0, "arm": 1.0},
-        "contour_ki": {"boom": 0.5, "arm": 0.5},
+        "contour_ki": {"boom": 10.0, "arm": 10.0},
         "contour_limit": {"boom": 0.05, "arm": 0.05},
         "ki": {"boom": 3.0, "arm": 3.0},
     }
