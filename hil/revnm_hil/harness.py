@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
+import ctypes.util
 import json
 import os
 import resource
@@ -228,10 +230,36 @@ def _has_cap_sys_nice() -> bool:
     return False
 
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_LIBC = ctypes.CDLL(ctypes.util.find_library("c")) if sys.platform == "linux" else None
+
+
+def _stop_with_parent(parent: int) -> Callable[[], None] | None:
+    """The ``preexec_fn`` that has the kernel send SIGTERM to the child when `parent` (this
+    process) dies, or None where there is no such call (not Linux).
+
+    Why: a tool killed without its cleanup (SIGTERM to a campaign, kill -9, a crash) left its
+    HIL and daemon running, on ports the next run's processes were then handed; one such stray
+    pair sent 12 datagrams into a tuning run's HIL and ended that tuning. SIGTERM is the
+    services' own clean stop (the daemon holds the valves first)."""
+    if _LIBC is None:
+        return None
+    libc = _LIBC
+
+    def preexec() -> None:  # runs in the child between fork and exec: no allocation-heavy work
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before the call took effect
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    return preexec
+
+
 class ServiceProcess:
     """A service (``revnm-hil``, ``revnm-daemon``) in a subprocess: its JSON log lines are
     collected and its "ready" event awaited. ``env_prefix``: the service's own environment
     variables, removed from the inherited environment so the caller's settings never leak in.
+    The service is stopped (SIGTERM) by the kernel when this process dies, however it dies
+    (Linux; :func:`_stop_with_parent`).
     """
 
     name = "service"
@@ -267,6 +295,7 @@ class ServiceProcess:
             stdout=asyncio.subprocess.PIPE,
             stderr=asyncio.subprocess.PIPE,
             env=self.env,
+            preexec_fn=_stop_with_parent(os.getpid()),
         )
         self._readers = [
             asyncio.create_task(self._read_stderr()),

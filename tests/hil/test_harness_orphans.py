@@ -1,0 +1,66 @@
+"""A tool killed without its own cleanup leaves no service behind: the harness asks the kernel
+to SIGTERM its HIL and daemon when the process that started them dies (PR_SET_PDEATHSIG).
+
+Found when a reliability campaign stopped by SIGTERM left its soak's HIL and daemon running;
+a later tuning run's HIL received 12 datagrams it could not decode and the tuning stopped.
+Real processes: a parent that starts ``revnm-hil`` through :class:`HilProcess`, then SIGKILL.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+PARENT = """
+import asyncio, json
+from revnm_hil.harness import HilProcess
+
+async def main():
+    hil = HilProcess("--bind", "127.0.0.1:0", "--control", "127.0.0.1:0",
+                     "--controller", "127.0.0.1:9", "--stats-interval", "0")
+    await hil.start()
+    print(json.dumps({"pid": hil.proc.pid}), flush=True)
+    await asyncio.sleep(600)
+
+asyncio.run(main())
+"""
+
+
+def running(pid: int) -> bool:
+    """True while `pid` exists and is not a zombie (an orphan's reaper may be slow)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_a_killed_tool_leaves_no_service_running(signum: signal.Signals) -> None:
+    parent = subprocess.Popen(
+        [sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True
+    )
+    child = None
+    try:
+        assert parent.stdout is not None
+        child = json.loads(parent.stdout.readline())["pid"]
+        assert running(child)
+        parent.send_signal(signum)  # the parent's cleanup never runs (SIGTERM: default action)
+        parent.wait(timeout=30)
+        deadline = time.monotonic() + 30.0  # the HIL's clean stop, on a busy machine
+        while running(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not running(child), "the HIL outlived the process that started it"
+    finally:
+        parent.kill()
+        parent.wait(timeout=30)
+        if child is not None and running(child):
+            os.kill(child, signal.SIGKILL)
