@@ -239,8 +239,8 @@ def _stop_with_parent(parent: int) -> Callable[[], None] | None:
     process) dies, or None where there is no such call (not Linux).
 
     Why: a tool killed without its cleanup (SIGTERM to a campaign, kill -9, a crash) left its
-    HIL and daemon running, on ports the next run's processes were then handed; one such stray
-    pair sent 12 datagrams into a tuning run's HIL and ended that tuning. SIGTERM is the
+    HIL and daemon running beside the next runs (a tuning run's HIL then received 12 datagrams
+    it could not decode, most likely from one of them, and that tuning stopped). SIGTERM is the
     services' own clean stop (the daemon holds the valves first)."""
     if _LIBC is None:
         return None

@@ -1,8 +1,8 @@
 """A tool killed without its own cleanup leaves no service behind: the harness asks the kernel
 to SIGTERM its HIL and daemon when the process that started them dies (PR_SET_PDEATHSIG).
 
-Found when a reliability campaign stopped by SIGTERM left its soak's HIL and daemon running;
-a later tuning run's HIL received 12 datagrams it could not decode and the tuning stopped.
+Found when a reliability campaign stopped by SIGTERM left its soak's HIL and daemon running
+(a tuning run's HIL then received 12 datagrams it could not decode, most likely from them).
 Real processes: a parent that starts ``revnm-hil`` through :class:`HilProcess`, then SIGKILL.
 """
 
