@@ -1,8 +1,8 @@
 # Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 60 --seed 0 --start tuned).
 # Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 60 closed-loop evaluations. Box: ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.05, 10] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Budget: 60 closed-loop evaluations. Box: ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 59, mean path 1.25 cm, mean trajectory 2.26 cm. Date: 2026-12-17; wall time 5.4 min. Log: hybrid_contour.json
+# Best: evaluation 47, mean path 1.10 cm, mean trajectory 2.07 cm. Date: 2026-12-18; wall time 5.4 min. Log: hybrid_contour.json
 name: hybrid_contour
 controller:
   kind: hybrid
@@ -10,17 +10,17 @@ controller:
     boom: 4.650301
     arm: 3.0
   compensation_switch:
-    boom: 0.0
+    boom: 0.125
     arm: 0.0
   contour_gain:
     boom: 0.515669
     arm: 1.0
   contour_ki:
-    boom: 0.5
-    arm: 0.5
+    boom: 10.0
+    arm: 10.0
   contour_limit:
-    boom: 0.05
-    arm: 0.05
+    boom: 0.034383
+    arm: 0.034383
   kp:
     boom: 20.0
     arm: 10.031105
@@ -50,13 +50,13 @@ controller:
     arm: 0.5
 daemon: {}
 tuning:
-  objective_m: 0.03507
-  path_m: 0.0125
-  trajectory_m: 0.02258
-  evaluation: 59
+  objective_m: 0.03171
+  path_m: 0.01102
+  trajectory_m: 0.02069
+  evaluation: 47
   budget: 60
   evaluations: 60
-  machine_minutes: 110.54
+  machine_minutes: 112.45
   stopped: budget
   sampler: sobol
   seed: 0
