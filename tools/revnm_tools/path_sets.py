@@ -129,11 +129,12 @@ TUNING_SHAPES: dict[str, Shape] = {
              "joints that start slowly and reverse",
     ),
 }
-"""The tuning set's own strokes beside the paper's circles (placed like :data:`HELD_OUT`).
-Why: the circles alone never start a joint slowly from rest nor drive one near its rate
-limit, and gains tuned on them left the feedforward and the dead-zone inverse short where
-the held-out strokes need them (docs/PRECISION.md). Kinds the held-out set also has (a fast
-stroke, a slow start), never its paths: other places, directions and shapes."""
+"""The tuning set's own strokes beside the paper's circles (placed like :data:`HELD_OUT`). Why:
+the circles alone never start a joint slowly from rest nor drive one near its rate limit, and
+gains tuned on them kept a fraction of the arm's dead-zone inverse and no integral action, which
+left the held-out strokes a slow start and a standing bias (docs/PRECISION.md). Kinds the
+held-out set also has (a fast stroke, a slow start), never its paths: other places, directions
+and shapes."""
 TUNING: tuple[str, ...] = (*PAPER_CIRCLES, *TUNING_SHAPES)
 """The tuner's objective paths (see :mod:`revnm_tools.tuning`)."""
 PLACED: dict[str, Shape] = {**TUNING_SHAPES, **HELD_OUT}

@@ -102,7 +102,7 @@ OBJECTIVE_PATHS: tuple[str, ...] = PATH_SETS["tuning"]
 of the paper, since tuned on the simulation circle alone the PD gains went up until the boom
 oscillated on the experiment circle (higher in the workspace, slower), 4-5 times the path
 error of the shipped gains there; and two strokes, since tuned on the circles alone the
-hybrid kept a fraction of its feedforward and of its dead-zone inverse that left joints
+hybrid kept a fraction of its arm's dead-zone inverse and no integral, which left joints
 starting slowly from rest, or driven near their rate limits, behind (docs/PRECISION.md). The
 held-out set (and the shipped line and dig) stay unseen."""
 SOBOL_POINTS = 32
