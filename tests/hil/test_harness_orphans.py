@@ -3,7 +3,8 @@ to SIGTERM its HIL and daemon when the process that started them dies (PR_SET_PD
 
 Found when a reliability campaign stopped by SIGTERM left its soak's HIL and daemon running
 (a tuning run's HIL then received 12 datagrams it could not decode, most likely from them).
-Real processes: a parent that starts ``revnm-hil`` through :class:`HilProcess`, then SIGKILL.
+Real processes: a parent that starts ``revnm-hil`` through :class:`HilProcess`, then SIGKILL or
+SIGTERM (its own cleanup never runs).
 """
 
 from __future__ import annotations

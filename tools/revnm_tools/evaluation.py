@@ -316,8 +316,8 @@ def workspace_paths(ctx: MachineContext) -> dict[str, dict[str, Any]]:
     return {k: out[k] for k in paths_of("all")}
 
 
-HELD_OUT_SCALES = tuple(1.0 - 0.05 * k for k in range(11))
-"""Shrink factors tried, in order, for a held-out path that does not keep
+PLACED_SCALES = tuple(1.0 - 0.05 * k for k in range(11))
+"""Shrink factors tried, in order, for a held-out path or tuning stroke that does not keep
 :data:`WORKSPACE_MARGIN` as designed (towards the simulation circle's centre; 1 on the 39 t)."""
 
 
@@ -326,7 +326,7 @@ def placed_paths(
 ) -> dict[str, dict[str, Any]]:
     """The held-out set and the tuning set's strokes (:data:`revnm_tools.path_sets.PLACED`) on
     ``ctx``'s machine, placed relative to its simulation circle (``center`` m, ``radius`` m),
-    each shrunk by the first of :data:`HELD_OUT_SCALES` that keeps :data:`WORKSPACE_MARGIN`; the
+    each shrunk by the first of :data:`PLACED_SCALES` that keeps :data:`WORKSPACE_MARGIN`; the
     fast strokes' durations from the joint rate limits the controller side knows
     (``collection_max_rate`` of :func:`revnm.control.derived.derive_defaults`: description and
     commissioning file, never the ``plant`` section). Raises ValueError naming the path that
@@ -334,7 +334,7 @@ def placed_paths(
     limit = dict(derive_defaults(ctx.machine, ctx.commissioning).collection_max_rate)
     out: dict[str, dict[str, Any]] = {}
     for name, shape in PLACED.items():
-        for scale in HELD_OUT_SCALES:
+        for scale in PLACED_SCALES:
             cfg = place(shape, center, radius, scale)
             if cfg.get("duration", 0.0) is None:
                 try:
