@@ -42,6 +42,7 @@ from revnm.control import (
 )
 from revnm.control.loop import RECORD_FIELDS, joint_floats
 from revnm.control.supervisor import State, Transition
+from revnm.logs import lost_lines
 from revnm.machine import MachineDescription
 from revnm.protocol import ControllerLink, LocalProtocolError, Mode
 from revnm.protocol.events import Dropped, LinkLost, SendHold, StateAccepted, StreamStarted
@@ -246,18 +247,20 @@ class DaemonService(asyncio.DatagramProtocol):
         """Send hold, flush telemetry, close: the machine ends in neutral (PROTOCOL.md)."""
         if self._stopped.is_set():
             return
-        self.notifier.stopping(f"stopping: {reason}")
-        if self.transport is not None and self._loop is not None:
-            self._send(self.link.hold_datagram(self._loop.time()))
-        if self._timer is not None:
-            self._timer.cancel()
-        if self.telemetry is not None:
-            self.telemetry.close()
-        stage_times = self.stages.summary() if self.stages is not None else None
-        log.info("stopped", reason=reason, **self._stats(), stage_times=stage_times)
-        if self.transport is not None:
-            self.transport.close()
-        self._stopped.set()
+        try:
+            if self.transport is not None and self._loop is not None:
+                self._send(self.link.hold_datagram(self._loop.time()))  # first: the machine
+            self.notifier.stopping(f"stopping: {reason}")
+            if self._timer is not None:
+                self._timer.cancel()
+            if self.telemetry is not None:
+                self.telemetry.close()
+            stage_times = self.stages.summary() if self.stages is not None else None
+            log.info("stopped", reason=reason, **self._stats(), stage_times=stage_times)
+            if self.transport is not None:
+                self.transport.close()
+        finally:  # whatever failed above, the service ends (a stop must never leave it running)
+            self._stopped.set()
 
     # --- datagrams (real-time path) ---------------------------------------------------------
 
@@ -440,6 +443,7 @@ class DaemonService(asyncio.DatagramProtocol):
             "counters": dict(self.counters),
             "link_dropped": {str(k): v for k, v in self.link.dropped.items()},
             "telemetry_dropped": self.telemetry.dropped if self.telemetry else 0,
+            "log_lines_lost": lost_lines(),  # (shown once the log can be written again)
         }
 
     def _report_status(self) -> None:

@@ -255,6 +255,24 @@ def test_logs_are_json_lines_filtered_by_level(restore_structlog: None) -> None:
         configure_logging("loud", stream, app="demo")
 
 
+def test_a_line_the_stream_refuses_is_counted_not_raised(restore_structlog: None) -> None:
+    """A reader gone (EPIPE) or a closed stream loses the line; the caller carries on."""
+
+    class Gone(io.StringIO):
+        def write(self, text: str) -> int:
+            raise BrokenPipeError(32, "Broken pipe")
+
+    log = configure_logging("info", Gone(), app="demo")
+    log.info("lost")
+    log.warning("lost too")
+    assert revnm.logs.lost_lines() == 2
+    closed = io.StringIO()
+    log = configure_logging("info", closed, app="demo")
+    closed.close()
+    log.info("lost")
+    assert revnm.logs.lost_lines() == 1  # counted from the last configuration
+
+
 # --- the core stays free of I/O machinery -------------------------------------------------------
 
 

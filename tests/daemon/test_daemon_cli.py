@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import yaml
 
-from revnm.protocol import CommandMessage, Mode, StateMessage, decode, encode
+from revnm.protocol import CommandMessage, Mode, StateMessage, StatusBits, decode, encode
 from revnm_daemon import cli
 from revnm_daemon.config import EXAMPLE_CONFIG, OPTIONS
 
@@ -90,12 +90,17 @@ class Daemon:
             pass
         return code
 
+    def close_log(self) -> None:
+        """Close this end of the daemon's stderr: its log writes fail from now on (EPIPE)."""
+        self._selector.unregister(self.proc.stderr)
+        self.proc.stderr.close()
+
     def close(self) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
         self._selector.close()
-        self.proc.stderr.close()
+        self.proc.stderr.close()  # (again after close_log: a no-op)
 
 
 @pytest.fixture
@@ -218,6 +223,30 @@ def test_states_are_answered_sighup_resets_and_sigint_flushes_telemetry(
     assert command(cab.recvfrom(2048)[0]).mode is Mode.HOLD  # the hold on the way out
     rows = np.genfromtxt(tmp_path / "t.csv", delimiter=",", names=True, dtype=None)
     assert list(rows["seq"]) == list(range(n))
+
+
+def test_a_closed_stderr_loses_log_lines_not_control(daemon: Daemon, cab: socket.socket) -> None:
+    """Whoever reads the daemon's log may go away (a tool killed, journald restarted): every
+    log write then fails (EPIPE). The daemon still answers every state, drives through the
+    transitions it logs, and stops cleanly on SIGTERM with its hold. Before, the first log
+    line after the reader's end raised out of the tick (no answer) or out of the stop (no
+    exit: the daemon outlived its killed tool, found by tests/hil/test_harness_orphans.py)."""
+    port = int(daemon.wait_for(*BOUND)["listen"].rpartition(":")[2])
+    daemon.close_log()
+    modes = []
+    for seq in range(30):
+        state = StateMessage(
+            epoch=42, seq=seq, t=seq * 0.05, q={"boom": 0.1, "arm": -1.7},
+            u={"boom": 0.0, "arm": 0.0}, status=int(StatusBits.OPERATOR_ENABLE),
+        )  # fmt: skip
+        cab.sendto(encode(state), ("127.0.0.1", port))
+        answer = command(cab.recvfrom(2048)[0])
+        assert answer.ack == (42, seq)
+        modes.append(answer.mode)
+    assert Mode.DRIVE in modes  # armed and running: transitions it logged on the way
+    daemon.proc.send_signal(signal.SIGTERM)
+    assert daemon.proc.wait(10) == 0
+    assert command(cab.recvfrom(2048)[0]).mode is Mode.HOLD  # the hold on the way out
 
 
 def test_a_port_in_use_is_a_run_time_failure(cab: socket.socket) -> None:

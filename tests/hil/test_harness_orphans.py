@@ -3,8 +3,11 @@ to SIGTERM its HIL and daemon when the process that started them dies (PR_SET_PD
 
 Found when a reliability campaign stopped by SIGTERM left its soak's HIL and daemon running
 (a tuning run's HIL then received 12 datagrams it could not decode, most likely from them).
-Real processes: a parent that starts ``revnm-hil`` through :class:`HilProcess`, then SIGKILL or
-SIGTERM (its own cleanup never runs).
+Real processes: a parent that starts ``revnm-hil`` or ``revnm-daemon`` through the harness,
+then SIGKILL or SIGTERM (the parent's cleanup never runs). The service's stderr is a pipe to
+the dead parent: when the SIGTERM is handled after the pipe closed, every log line fails
+(EPIPE). A daemon case failed so in a clean-clone CI run (its stop raised at the "stopped" line
+and never ended) until a refused log line was counted instead of raised (:mod:`revnm.logs`).
 """
 
 from __future__ import annotations
@@ -20,14 +23,21 @@ from pathlib import Path
 import pytest
 
 PARENT = """
-import asyncio, json
-from revnm_hil.harness import HilProcess
+import asyncio, json, sys
+from revnm_daemon.config import EXAMPLE_CONFIG
+from revnm_hil.harness import DaemonProcess, HilProcess
+
+SERVICES = {
+    "hil": lambda: HilProcess("--bind", "127.0.0.1:0", "--control", "127.0.0.1:0",
+                              "--controller", "127.0.0.1:9", "--stats-interval", "0"),
+    "daemon": lambda: DaemonProcess("--config", str(EXAMPLE_CONFIG), "--listen",
+                                    "127.0.0.1:0", "--cab", "127.0.0.1:9"),
+}
 
 async def main():
-    hil = HilProcess("--bind", "127.0.0.1:0", "--control", "127.0.0.1:0",
-                     "--controller", "127.0.0.1:9", "--stats-interval", "0")
-    await hil.start()
-    print(json.dumps({"pid": hil.proc.pid}), flush=True)
+    service = SERVICES[sys.argv[1]]()
+    await service.start()
+    print(json.dumps({"pid": service.proc.pid}), flush=True)
     await asyncio.sleep(600)
 
 asyncio.run(main())
@@ -45,9 +55,10 @@ def running(pid: int) -> bool:
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
 @pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
-def test_a_killed_tool_leaves_no_service_running(signum: signal.Signals) -> None:
+@pytest.mark.parametrize("service", ["hil", "daemon"])
+def test_a_killed_tool_leaves_no_service_running(service: str, signum: signal.Signals) -> None:
     parent = subprocess.Popen(
-        [sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", PARENT, service], stdout=subprocess.PIPE, text=True
     )
     child = None
     try:
@@ -56,10 +67,10 @@ def test_a_killed_tool_leaves_no_service_running(signum: signal.Signals) -> None
         assert running(child)
         parent.send_signal(signum)  # the parent's cleanup never runs (SIGTERM: default action)
         parent.wait(timeout=30)
-        deadline = time.monotonic() + 30.0  # the HIL's clean stop, on a busy machine
+        deadline = time.monotonic() + 30.0  # the service's clean stop, on a busy machine
         while running(child) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not running(child), "the HIL outlived the process that started it"
+        assert not running(child), f"the {service} outlived the process that started it"
     finally:
         parent.kill()
         parent.wait(timeout=30)
