@@ -10,10 +10,10 @@ structlog (which imports asyncio) is imported when :func:`configure_logging` is 
 when this module is: importing the core stays free of I/O machinery.
 
 A log line that cannot be written is lost, never raised: whoever reads stderr may go away (the
-tool that started the process killed, journald restarted) and every write then fails with
+tool that started the process killed, the pipe to a log reader closed) and every write fails with
 EPIPE. Raised, that error came out of whatever logged: a tick that logged a transition went
 unanswered, and a stop that logged "stopped" never finished, so a daemon outlived its killed
-tool. :data:`lost_lines` counts the lines lost so.
+tool. :func:`lost_lines` counts the lines lost so.
 """
 
 from __future__ import annotations
