@@ -58,7 +58,26 @@ def test_search_spends_exactly_the_budget_and_refines() -> None:
     assert len(log) == 60 and log[0]["phase"] == "base"
     assert min(e["score"] for e in log) < 0.003
     fails = tuning.search(lambda pts: [{"score": math.inf} for _ in pts], 2, 60, 0, None)
-    assert len(fails) == tuning.SOBOL_POINTS and all(math.isinf(e["score"]) for e in fails)
+    assert len(fails) == tuning.sobol_points(60) and all(math.isinf(e["score"]) for e in fails)
+
+
+def test_the_sobol_phase_is_a_quarter_of_the_budget() -> None:
+    """A power of two, at most a quarter of the evaluations, 1-32; with a budget in machine
+    minutes, a quarter of what it pays for at the starting point's cost."""
+    assert [tuning.sobol_points(n) for n in (1, 4, 7, 8, 17, 60, 127, 128, 10**6)] == [
+        1, 1, 1, 2, 4, 8, 16, 32, 32,
+    ]  # fmt: skip
+
+    def run(points):  # 100 machine s each: 30 minutes pay for 18
+        return [{"score": float(np.sum(x**2)), "machine_s": 100.0} for x in points]
+
+    budget = tuning.machine_budget(30.0)
+    log = tuning.search(
+        run, 3, 10**6, 0, np.full(3, 0.5), stop=budget, batch=1, evaluations=budget.evaluations
+    )
+    phases = [e["phase"] for e in log]
+    assert phases.count("sobol") == 4 and len(log) == 18  # the rest refined
+    assert phases[0] == "base" and all(p.startswith("refine") for p in phases[5:])
 
 
 def test_parameter_boxes_contain_the_shipped_gains() -> None:

@@ -6,8 +6,10 @@ Search (identical for every controller; only the parameter box differs, see :dat
    there: ``--start shipped`` (:data:`BASES`: the shipped gains for the two PD baselines, the
    hybrid's defaults) or ``--start tuned`` (each controller's current tuned configuration, a
    parameter it lacks from :data:`BASES`: a warm start, for all controllers alike);
-2. evaluations 2-33: 32 scrambled Sobol points (``scipy.stats.qmc.Sobol``, seeded) over the
-   box, mapped per parameter linearly or log-uniformly (gains: log scale);
+2. then a quarter of the budget's evaluations (:func:`sobol_points`: a power of two, 1-32;
+   8 of 60; with a budget in machine minutes, of what it pays for at the first evaluation's
+   cost) as scrambled Sobol points (``scipy.stats.qmc.Sobol``, seeded) over the box, mapped
+   per parameter linearly or log-uniformly (gains: log scale);
 3. the rest of the budget: coordinate refinement around the best point in the unit cube: for
    each parameter in turn try best +- step (clipped to the box; a point already run is not
    run again), keep any improvement; after a round without improvement the step halves
@@ -105,8 +107,15 @@ error of the shipped gains there; and two strokes, since tuned on the circles al
 hybrid kept a fraction of its arm's dead-zone inverse and no integral, which left joints
 starting slowly from rest, or driven near their rate limits, behind (docs/PRECISION.md). The
 held-out set (and the shipped line and dig) stay unseen."""
-SOBOL_POINTS = 32
-"""A power of two (Sobol balance properties); the rest of the budget refines."""
+SOBOL_SHARE = 0.25
+"""Share of a search's evaluations the Sobol phase may take; the rest refines. It was 32 of
+60 (and of what 30 machine minutes pay for). Every improvement in nine warm-started re-tunings
+of the 39 t came from the refinement, and on the 22 t through the commissioning flow (30
+machine minutes: 17 evaluations of the four tuning paths) 16 Sobol points left no evaluation
+to refine: hybrid 7.13 cm, PD-comp 11.78 cm; 8 points, 5.00 / 7.57 cm; 4 points, 4.44 / 7.37
+cm (docs/COMMISSIONING_22T.md)."""
+MAX_SOBOL_POINTS = 32
+"""The Sobol phase's size for budgets of 128 evaluations or more."""
 FIRST_STEP = 0.125
 """Initial coordinate step, in unit-cube coordinates (1/8 of each parameter's range)."""
 
@@ -348,6 +357,14 @@ Stop = Callable[[list[dict[str, Any]]], bool]
 """Called before each batch with the log so far: True ends the search (a machine-time budget)."""
 
 
+def sobol_points(evaluations: float) -> int:
+    """The Sobol phase's size for a search of ``evaluations``: the largest power of two (Sobol
+    balance properties) at most :data:`SOBOL_SHARE` of them, between 1 and
+    :data:`MAX_SOBOL_POINTS`."""
+    n = max(1, min(MAX_SOBOL_POINTS, int(SOBOL_SHARE * evaluations)))
+    return 1 << (n.bit_length() - 1)
+
+
 def search(
     objective: Objective,
     dim: int,
@@ -358,6 +375,7 @@ def search(
     stop: Stop | None = None,
     log: list[dict[str, Any]] | None = None,
     batch: int = 0,
+    evaluations: Callable[[list[dict[str, Any]]], float] | None = None,
 ) -> list[dict[str, Any]]:
     """The documented search (module doc) over [0, 1]^dim; returns every evaluation in order.
 
@@ -365,7 +383,9 @@ def search(
     dict per point with at least ``score`` (inf for a failed run). ``budget``: evaluations at
     most; ``stop``: ends the search early; ``log``: the list the evaluations are appended to
     (the caller keeps them when the objective raises); ``batch``: points per objective call
-    (0: a phase's points at once).
+    (0: a phase's points at once); ``evaluations``: how many evaluations ``stop`` will allow,
+    from the log of the starting point's (:meth:`MachineBudget.evaluations`; None: ``budget``),
+    which sizes the Sobol phase (:func:`sobol_points`).
     """
     log = [] if log is None else log
 
@@ -381,7 +401,8 @@ def search(
 
     if base is not None:
         run([np.asarray(base, float)], "base")
-    sobol = qmc.Sobol(d=dim, scramble=True, seed=seed).random(SOBOL_POINTS)
+    expected = budget if evaluations is None or not log else min(budget, evaluations(log))
+    sobol = qmc.Sobol(d=dim, scramble=True, seed=seed).random(sobol_points(expected))
     run(list(sobol), "sobol")
     step = FIRST_STEP
     while len(log) < budget and not (stop is not None and stop(log)):
@@ -551,12 +572,13 @@ def _header(
     sampler: str = "sobol",
     budget_minutes: float | None = None,
     machine_s: float = 0.0,
+    sobol: int = 0,
 ) -> str:
     box = ", ".join(
         f"{p.key} [{p.low:g}, {p.high:g}]{' log' if p.log else ''}" for p in BOXES[kind]
     )
     how = (
-        f"{SOBOL_POINTS} scrambled Sobol points (seed {seed}), then coordinate refinement "
+        f"{sobol} scrambled Sobol points (seed {seed}), then coordinate refinement "
         f"(step {FIRST_STEP:g}, halving)"
         if sampler == "sobol"
         else f"Optuna TPE (multivariate, seed {seed}, {TPE_STARTUP} random points first)"
@@ -643,7 +665,11 @@ def tune(
         # else a phase at once (Sobol) or ``jobs`` points per TPE ask
         batch = 1 if stop is not None or cab is not None else (jobs if sampler == "tpe" else 0)
         run_search = SAMPLERS[sampler]
-        run_search(objective, len(params), budget, seed, base, stop=stop, log=log, batch=batch)
+        sized = stop is not None and sampler == "sobol"  # (TPE has no phases to size)
+        sizing = {"evaluations": stop.evaluations} if sized else {}
+        run_search(
+            objective, len(params), budget, seed, base, stop=stop, log=log, batch=batch, **sizing
+        )
     except OperatorReleasedError as exc:
         stopped = f"operator: {exc}"  # released enable (armed_holding) or never gave it
         print(f"{kind}: stopped after {len(log)} evaluations ({exc}); saving", flush=True)
@@ -655,6 +681,7 @@ def tune(
     if not log or not math.isfinite(min(e["score"] for e in log)):
         raise RuntimeError(f"no {kind} run reached done: nothing written (see {work})")
     best = min(log, key=lambda e: e["score"])
+    sobol = sum(e["phase"] == "sobol" for e in log)
     out_dir.mkdir(parents=True, exist_ok=True)
     model = (
         _model_sha256(daemon, ctx, cab.base_config if cab else SHIPPED)
@@ -677,6 +704,7 @@ def tune(
             "machine_minutes": round(machine_s / 60.0, 2),
             "stopped": stopped,
             "sampler": sampler,
+            **({"sobol_points": sobol} if sampler == "sobol" else {}),
             "seed": seed,
             "repeats": repeats,
             "start": start,
@@ -687,7 +715,7 @@ def tune(
         },
     }
     text = _header(
-        kind, budget, seed, best, wall, repeats, start, sampler, budget_minutes, machine_s
+        kind, budget, seed, best, wall, repeats, start, sampler, budget_minutes, machine_s, sobol
     ) + yaml.safe_dump(body, sort_keys=False)
     (out_dir / f"{kind}.yaml").write_text(text)
     record = {
@@ -719,19 +747,32 @@ def tune(
     return {**best, "stopped": stopped, "evaluations": len(log), "machine_s": machine_s}
 
 
-def machine_budget(minutes: float) -> Stop:
+class MachineBudget:
+    """A budget in machine minutes: called with the log before each evaluation, True ends the
+    search (see :func:`machine_budget`)."""
+
+    def __init__(self, minutes: float) -> None:
+        self.seconds = 60.0 * minutes
+
+    def __call__(self, log: list[dict[str, Any]]) -> bool:
+        if not log:
+            return False
+        spent = sum(e.get("machine_s", 0.0) for e in log)
+        return spent + spent / len(log) > self.seconds
+
+    def evaluations(self, log: list[dict[str, Any]]) -> float:
+        """What the budget pays for at the mean cost of the evaluations in ``log`` (at least
+        one of them)."""
+        spent = sum(e.get("machine_s", 0.0) for e in log)
+        return self.seconds / (spent / len(log)) if spent > 0.0 else math.inf
+
+
+def machine_budget(minutes: float) -> MachineBudget:
     """Stop before an evaluation the remaining machine time cannot pay for at the mean cost of
     those so far (the first always runs): the search stays within ``minutes`` of machine time
     (the runs' telemetry ``t`` span, overrun reruns included) unless one run costs far more
     than the mean."""
-
-    def stop(log: list[dict[str, Any]]) -> bool:
-        if not log:
-            return False
-        spent = sum(e.get("machine_s", 0.0) for e in log)
-        return spent + spent / len(log) > 60.0 * minutes
-
-    return stop
+    return MachineBudget(minutes)
 
 
 def main(argv: list[str] | None = None) -> int:
