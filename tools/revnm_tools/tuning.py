@@ -384,7 +384,7 @@ def search(
     most; ``stop``: ends the search early; ``log``: the list the evaluations are appended to
     (the caller keeps them when the objective raises); ``batch``: points per objective call
     (0: a phase's points at once); ``evaluations``: how many evaluations ``stop`` will allow,
-    from the log of the starting point's (:meth:`MachineBudget.evaluations`; None: ``budget``),
+    from the log once the starting point ran (:meth:`MachineBudget.evaluations`; None: ``budget``),
     which sizes the Sobol phase (:func:`sobol_points`).
     """
     log = [] if log is None else log
