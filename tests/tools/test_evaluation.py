@@ -71,7 +71,7 @@ def test_the_sobol_phase_is_a_quarter_of_the_budget() -> None:
     def run(points):  # 100 machine s each: 30 minutes pay for 18
         return [{"score": float(np.sum(x**2)), "machine_s": 100.0} for x in points]
 
-    budget = tuning.machine_budget(30.0)
+    budget = tuning.MachineBudget(30.0)
     log = tuning.search(
         run, 3, 10**6, 0, np.full(3, 0.5), stop=budget, batch=1, evaluations=budget.evaluations
     )

@@ -61,7 +61,7 @@ async def tune_gains(*argv: str) -> tuple[int, str]:
 
 def test_a_machine_time_budget_stops_before_an_evaluation_it_cannot_pay() -> None:
     log = [{"machine_s": 50.0}]
-    stop = tuning.machine_budget(2.0)  # 120 s
+    stop = tuning.MachineBudget(2.0)  # 120 s
     assert not stop([]) and not stop(log)  # 50 + 50 <= 120
     assert stop([*log, {"machine_s": 50.0}])  # 100 + 50 > 120
 

@@ -642,7 +642,7 @@ def tune(
     (:data:`SAMPLERS`); writes ``<out_dir>/<kind>.yaml`` and ``.json``; returns the best entry.
 
     ``budget``: evaluations at most; ``budget_minutes``: machine minutes at most (the runs'
-    telemetry time: :func:`machine_budget`). With ``cab`` the runs go to that cab
+    telemetry time: :class:`MachineBudget`). With ``cab`` the runs go to that cab
     (:func:`make_objective`); an operator release ends the search cleanly: what it found is
     written (``stopped`` in the result says why it ended).
     """
@@ -653,7 +653,7 @@ def tune(
     started = time.monotonic()
     start_point = starting_point(kind, start, out_dir)
     base = unit_point(params, start_point)
-    stop = machine_budget(budget_minutes) if budget_minutes is not None else None
+    stop = MachineBudget(budget_minutes) if budget_minutes is not None else None
     log: list[dict[str, Any]] = []
     stopped = "budget"
     loop = asyncio.new_event_loop()
@@ -677,7 +677,7 @@ def tune(
         gc.collect()  # finalise the sessions' transports while their loop is open
         loop.close()
     wall = time.monotonic() - started
-    machine_s = sum(e.get("machine_s", 0.0) for e in log)
+    machine_s = _machine_s(log)
     if not log or not math.isfinite(min(e["score"] for e in log)):
         raise RuntimeError(f"no {kind} run reached done: nothing written (see {work})")
     best = min(log, key=lambda e: e["score"])
@@ -748,8 +748,11 @@ def tune(
 
 
 class MachineBudget:
-    """A budget in machine minutes: called with the log before each evaluation, True ends the
-    search (see :func:`machine_budget`)."""
+    """A budget of ``minutes`` of machine time (the runs' telemetry ``t`` span, overrun reruns
+    included). Called with the log before each evaluation, True ends the search: it stops
+    before an evaluation the remaining time cannot pay for at the mean cost of those so far
+    (the first always runs), so the search stays within budget unless one run costs far more
+    than the mean."""
 
     def __init__(self, minutes: float) -> None:
         self.seconds = 60.0 * minutes
@@ -757,22 +760,19 @@ class MachineBudget:
     def __call__(self, log: list[dict[str, Any]]) -> bool:
         if not log:
             return False
-        spent = sum(e.get("machine_s", 0.0) for e in log)
+        spent = _machine_s(log)
         return spent + spent / len(log) > self.seconds
 
     def evaluations(self, log: list[dict[str, Any]]) -> float:
         """What the budget pays for at the mean cost of the evaluations in ``log`` (at least
         one of them)."""
-        spent = sum(e.get("machine_s", 0.0) for e in log)
+        spent = _machine_s(log)
         return self.seconds / (spent / len(log)) if spent > 0.0 else math.inf
 
 
-def machine_budget(minutes: float) -> MachineBudget:
-    """Stop before an evaluation the remaining machine time cannot pay for at the mean cost of
-    those so far (the first always runs): the search stays within ``minutes`` of machine time
-    (the runs' telemetry ``t`` span, overrun reruns included) unless one run costs far more
-    than the mean."""
-    return MachineBudget(minutes)
+def _machine_s(log: list[dict[str, Any]]) -> float:
+    """Machine seconds the evaluations in ``log`` took."""
+    return sum(e.get("machine_s", 0.0) for e in log)
 
 
 def main(argv: list[str] | None = None) -> int:
