@@ -11,6 +11,16 @@ from revnm.config import Section
 FloatArray = np.ndarray
 
 
+def checked_gains(name: str, value: FloatArray, *, positive: bool = False) -> FloatArray:
+    """``value`` as a float array, finite and >= 0 (``positive``: > 0), else ValueError naming
+    the key ``name``."""
+    out = np.asarray(value, dtype=float)
+    bad = ~np.isfinite(out) | ((out <= 0.0) if positive else (out < 0.0))
+    if np.any(bad):
+        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {out}")
+    return out
+
+
 def per_joint_values(
     sec: Section,
     name: str,

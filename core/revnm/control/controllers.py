@@ -51,6 +51,7 @@ from revnm.control.damping import (
     residual_observer_from_config,
 )
 from revnm.control.estimation import Measurement
+from revnm.control.supply import SupplyAssist, supply_assist_from_config
 from revnm.control.trajectory import Reference
 from revnm.kinematics import Kinematics
 from revnm.machine import MachineDescription
@@ -211,12 +212,14 @@ class PDController:
         damping: PressureFeedback | None = None,
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
+        supply: SupplyAssist | None = None,
     ) -> None:
         self.gains = gains
         self.direction = np.asarray(direction, dtype=float)
         self.integrator = integrator if integrator is not None and integrator.active else None
         self.contour = contour if contour is not None and contour.active else None
         self.damping = damping if damping is not None and damping.active else None
+        self.supply = supply if supply is not None and supply.active else None
         self.component_names = self._option_names(type(self).component_names)
         # direction * gain per joint as Python floats, the product numpy forms first in
         # d * kp * (q_ref - q): the tick's PD in floats gives the same bits (see _pd)
@@ -227,11 +230,13 @@ class PDController:
 
     def _option_names(self, names: tuple[str, ...]) -> tuple[str, ...]:
         """``names`` plus the components of the options in use (:mod:`revnm.control.damping`,
-        :mod:`revnm.control.contour`): ``integral`` with the integrator, ``contour`` with the
-        contour feedback, ``damping`` with the pressure feedback."""
+        :mod:`revnm.control.contour`, :mod:`revnm.control.supply`): ``integral`` with the
+        integrator, ``contour`` with the contour feedback, ``damping`` with the pressure
+        feedback, ``supply`` with the supply-deficit feedforward."""
         names = (*names, "integral") if self.integrator is not None else names
         names = (*names, "contour") if self.contour is not None else names
-        return (*names, "damping") if self.damping is not None else names
+        names = (*names, "damping") if self.damping is not None else names
+        return (*names, "supply") if self.supply is not None else names
 
     @classmethod
     def from_machine(cls, machine: MachineDescription, gains: PDGains) -> PDController:
@@ -278,7 +283,7 @@ class PDController:
         """Real-time path."""
         parts, v = self._pd_parts(reference, measurement)
         v = self._integrated(v, parts, reference, measurement, dt, hold_integrators)
-        u = self._damped(self._output(v, parts, reference), parts, measurement, dt)
+        u = self._damped(self._output(v, parts, reference), parts, reference, measurement, dt)
         return ControlOutput(np.array(u), parts)
 
     def _integrated(
@@ -310,14 +315,24 @@ class PDController:
         return v
 
     def _damped(
-        self, u: list[float], parts: dict[str, FloatArray], m: Measurement, dt: float
+        self,
+        u: list[float],
+        parts: dict[str, FloatArray],
+        ref: Reference,
+        m: Measurement,
+        dt: float,
     ) -> list[float]:
-        """``u`` plus the pressure feedback (valve side, after any dead-zone inverse: see
-        :mod:`revnm.control.damping`), when configured. Real-time path (floats)."""
-        if self.damping is None:
-            return u
-        parts["damping"] = d = self.damping.update(m.pressures, dt)
-        return [a + b for a, b in zip(u, d.tolist(), strict=True)]
+        """``u`` plus the pressure feedback and the supply-deficit feedforward (valve side,
+        after any dead-zone inverse: see :mod:`revnm.control.damping` and
+        :mod:`revnm.control.supply`), when configured. Real-time path (floats)."""
+        if self.damping is not None:
+            parts["damping"] = d = self.damping.update(m.pressures, dt)
+            u = [a + b for a, b in zip(u, d.tolist(), strict=True)]
+        if self.supply is not None:
+            s = self.supply.update(_floats(ref.qd), m.pressures, m.supply_pressure)
+            parts["supply"] = np.array(s)
+            u = [a + b for a, b in zip(u, s, strict=True)]
+        return u
 
 
 def smooth_dead_zone_inverse(
@@ -423,8 +438,16 @@ class DeadZoneCompensatedPD(PDController):
         damping: PressureFeedback | None = None,
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
+        supply: SupplyAssist | None = None,
     ) -> None:
-        super().__init__(gains, direction, damping=damping, integrator=integrator, contour=contour)
+        super().__init__(
+            gains,
+            direction,
+            damping=damping,
+            integrator=integrator,
+            contour=contour,
+            supply=supply,
+        )
         scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
         if np.any(~((scale >= 0.0) & (scale <= 1.0))):
             raise ValueError(f"scale must be in [0, 1], got {scale}")
@@ -547,7 +570,10 @@ def controller_from_config(
     feedback for every kind (:mod:`revnm.control.contour`,
     :data:`~revnm.control.contour.CONTOUR_KEYS`; off by default): ``contour_gain`` (u/rad),
     ``contour_ki`` (u per rad s), ``contour_limit`` (default 0.2), ``contour_min_speed``
-    (m/s, default 0.01).
+    (m/s, default 0.01); the supply-deficit feedforward for every kind
+    (:mod:`revnm.control.supply`, :data:`~revnm.control.supply.SUPPLY_KEYS`; off by default):
+    ``supply_gain`` (command per 100 bar), ``supply_margin`` (Pa, default 1e6),
+    ``supply_limit`` (default 0.3), ``supply_speed`` (rad/s, default 0.005).
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -567,7 +593,13 @@ def controller_from_config(
     damping = pressure_feedback_from_config(sec, machine, period=period)
     integrator = error_integrator_from_config(sec, machine, period=period)
     contour = contour_feedback_from_config(sec, machine, period=period)
-    options: dict[str, Any] = {"damping": damping, "integrator": integrator, "contour": contour}
+    supply = supply_assist_from_config(sec, machine, direction)
+    options: dict[str, Any] = {
+        "damping": damping,
+        "integrator": integrator,
+        "contour": contour,
+        "supply": supply,
+    }
     if kind == "pd":
         sec.done()
         return PDController(gains, direction, **options)

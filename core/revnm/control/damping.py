@@ -63,7 +63,7 @@ import math
 import numpy as np
 
 from revnm.config import Section
-from revnm.control._config import per_joint_values
+from revnm.control._config import checked_gains, per_joint_values
 from revnm.machine import MachineDescription
 
 __all__ = [
@@ -99,16 +99,6 @@ DAMPING_KEYS = {
 """The controller section's damping keys (module docstring)."""
 
 
-def _checked(name: str, value: FloatArray, *, positive: bool = False) -> FloatArray:
-    """``value`` as a float array, finite and >= 0 (``positive``: > 0), else ValueError naming
-    the key."""
-    out = np.asarray(value, dtype=float)
-    bad = ~np.isfinite(out) | ((out <= 0.0) if positive else (out < 0.0))
-    if np.any(bad):
-        raise ValueError(f"{name} must be finite and {'> 0' if positive else '>= 0'}, got {out}")
-    return out
-
-
 def _period(period: float) -> float:
     if not period > 0.0:
         raise ValueError(f"period must be > 0 s, got {period}")
@@ -134,9 +124,9 @@ class PressureFeedback:
     def __init__(
         self, gain: FloatArray, cutoff: FloatArray, area_ratio: FloatArray, *, period: float
     ) -> None:
-        self.gain = _checked("pressure_gain", gain)
-        self.cutoff = _checked("pressure_cutoff", cutoff)
-        self.area_ratio = _checked("area_ratio", area_ratio)
+        self.gain = checked_gains("pressure_gain", gain)
+        self.cutoff = checked_gains("pressure_cutoff", cutoff)
+        self.area_ratio = checked_gains("area_ratio", area_ratio)
         self.period = _period(period)
         self._plain = self.cutoff <= 0.0
         # update's per-joint constants as Python floats (the same arithmetic as on arrays)
@@ -211,8 +201,8 @@ class ResidualObserver:
     over it is a rate)."""
 
     def __init__(self, gain: FloatArray, cutoff: FloatArray, *, period: float) -> None:
-        self.gain = _checked("disturbance_gain", gain)
-        self.cutoff = _checked("disturbance_cutoff", cutoff, positive=True)
+        self.gain = checked_gains("disturbance_gain", gain)
+        self.cutoff = checked_gains("disturbance_cutoff", cutoff, positive=True)
         self.period = _period(period)
         self._tau = 1.0 / (2.0 * math.pi * self.cutoff)
         self.reset()
@@ -242,8 +232,8 @@ class ErrorIntegrator:
     (a longer gap than :data:`MAX_GAP_PERIODS` periods is not integrated)."""
 
     def __init__(self, ki: FloatArray, limit: FloatArray, *, period: float) -> None:
-        self.ki = _checked("ki", ki)
-        self.limit = _checked("integral_limit", limit, positive=True)
+        self.ki = checked_gains("ki", ki)
+        self.limit = checked_gains("integral_limit", limit, positive=True)
         self.period = _period(period)
         self.reset()
 

@@ -92,6 +92,7 @@ from revnm.control.controllers import (
 from revnm.control.damping import ErrorIntegrator, PressureFeedback, ResidualObserver
 from revnm.control.estimation import DerivativeEstimator, Measurement, make_measurement
 from revnm.control.features import FeatureError, FeatureHistory, FeatureLayout
+from revnm.control.supply import SupplyAssist
 from revnm.control.trajectory import Reference
 from revnm.model_format import min_max_scale
 
@@ -294,6 +295,7 @@ class HybridController(DeadZoneCompensatedPD):
         observer: ResidualObserver | None = None,
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
+        supply: SupplyAssist | None = None,
     ) -> None:
         self.observer = observer if observer is not None and observer.active else None
         super().__init__(
@@ -306,6 +308,7 @@ class HybridController(DeadZoneCompensatedPD):
             damping=damping,
             integrator=integrator,
             contour=contour,
+            supply=supply,
         )
         self.backstepping = backstepping
         self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)
@@ -464,7 +467,7 @@ class HybridController(DeadZoneCompensatedPD):
             residual_array = np.array(residual)
             parts["disturbance"] = w = self.direction * self.observer.update(residual_array, dt)
             v = [a + b for a, b in zip(v, w.tolist(), strict=True)]
-        u = self._damped(self._output(v, parts, reference), parts, m, dt)
+        u = self._damped(self._output(v, parts, reference), parts, reference, m, dt)
         # the arrays the tick hands on as the rows (views) of one: one build instead of three
         rows = np.array((inversion, residual, u))
         parts["inversion"] = rows[0]

@@ -49,6 +49,10 @@ control:                      # revnm.control.ControlLoop.from_config
     # contour_limit; pd_compensated and hybrid: compensation_switch (0..1, where the dead-zone
     # inverse takes its side from: 0 the PD sum as in the paper, 1 the reference's direction)
     # and compensation_speed (rad/s, 0.005). Tuned variants: configs/tuned/*_contour.yaml
+    # Supply-deficit feedforward (revnm.control.supply, any kind; needs the pressures):
+    # supply_gain (command per 100 bar the supply stands below the chamber the joint must
+    # fill, one number or per joint), supply_margin (Pa, 1e6), supply_limit (0.3),
+    # supply_speed (rad/s, 0.005).
   # Optional sections, defaults documented in revnm.control: approach, limits, start, checks,
   # estimator and the motion monitor (stuck sensor or valve, failed pump: a latched fault):
   # monitor: {max_error: 0.15, error_time: 0.25, stall_time: 3.0, hard_command: 0.4,
