@@ -57,12 +57,15 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
 def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     for kind in ("pd", "pd_compensated", "hybrid"):
         contour = BOXES[f"{kind}_contour"]
-        # its own first (refined first): the joint integral, then the dead-zone inverse's
-        # switch where there is one
+        # its own first (refined first): the supply-deficit feedforward, the joint integral,
+        # then the dead-zone inverse's switch where there is one
         switch = [] if kind == "pd" else ["compensation_switch.boom", "compensation_switch.arm"]
-        own = 2 + len(switch) + 4
+        own = 3 + 2 + len(switch) + 4
         assert contour[own:] == BOXES[f"{kind}_damped"]
         assert [p.key for p in contour[:own]] == [
+            "supply_gain.boom",
+            "supply_gain.arm",
+            "supply_margin.*",
             "ki.boom",
             "ki.arm",
             *switch,
@@ -73,6 +76,8 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
         ]
         assert ("compensation_switch" in BASES[f"{kind}_contour"]) == (kind != "pd")
         assert BASES[f"{kind}_contour"]["ki"] == {"boom": 3.0, "arm": 3.0}
+        # the feedforward starts off (0: a warm start from a file without it is that file)
+        assert BASES[f"{kind}_contour"]["supply_gain"] == {"boom": 0.0, "arm": 0.0}
         assert "ki" not in BASES[f"{kind}_damped"]  # damping alone
         assert kind_of(f"{kind}_contour") == kind
         assert parent_of(f"{kind}_contour") == f"{kind}_damped"
@@ -84,6 +89,8 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     assert controller.integrator is not None and "integral" in controller.component_names
     np.testing.assert_allclose(controller.contour.gain, [2.0**0.5] * 2, rtol=1e-5)
     np.testing.assert_allclose(controller.switch, [0.5, 0.5])
+    assert controller.supply is not None and "supply" in controller.component_names
+    np.testing.assert_allclose(controller.supply.gain, [1.0, 1.0])
 
 
 def test_a_contour_warm_start_begins_at_the_tuned_damped_gains(tmp_path: Path) -> None:

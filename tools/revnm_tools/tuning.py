@@ -223,11 +223,21 @@ _SWITCH = [
     Param("compensation_switch.arm", 0.0, 1.0, log=False),
 ]
 _INTEGRAL = [Param("ki.boom", 0.3, 10.0), Param("ki.arm", 0.3, 10.0)]
+# First of all, the supply-deficit feedforward (revnm.control.supply: the spool opened further
+# while the supply stands below the pressure of the chamber the joint must fill, the
+# open-centre bypass's load-dependent breakaway; command per 100 bar, linear from 0 = off,
+# which is where the warm start has it) and its margin (Pa, one number for both joints).
+_SUPPLY = [
+    Param("supply_gain.boom", 0.0, 2.0, log=False),
+    Param("supply_gain.arm", 0.0, 2.0, log=False),
+    Param("supply_margin.*", 0.0, 3.0e6, log=False),
+]
 _DEAD_ZONE_INVERSE = tuple(k for k in CONTROLLER_KINDS if k != "pd")
 """The kinds with a dead-zone inverse (whose contour variant tunes its switch)."""
 BOXES.update(
     {
-        f"{k}{CONTOUR}": _INTEGRAL
+        f"{k}{CONTOUR}": _SUPPLY
+        + _INTEGRAL
         + (_SWITCH if k in _DEAD_ZONE_INVERSE else [])
         + _CONTOUR
         + BOXES[f"{k}{DAMPED}"]
@@ -277,6 +287,8 @@ def _bases() -> dict[str, dict[str, Any]]:
         "contour_ki": {"boom": 10.0, "arm": 10.0},
         "contour_limit": {"boom": 0.05, "arm": 0.05},
         "ki": {"boom": 3.0, "arm": 3.0},
+        "supply_gain": {"boom": 0.0, "arm": 0.0},
+        "supply_margin": {"boom": 1.0e6, "arm": 1.0e6},
     }
     bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
     damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
@@ -295,7 +307,8 @@ BASES: dict[str, dict[str, Any]] = _bases()
 (the controller's default), smoothing 0.1 s, the whole inversion, no preview; a damped variant:
 its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner; a contour variant: the
 damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05
-(and the dead-zone inverse's switch on the PD sum, as in the paper)."""
+(and the dead-zone inverse's switch on the PD sum, as in the paper, and the supply-deficit
+feedforward off, with a 10 bar margin)."""
 
 
 def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:
@@ -598,12 +611,17 @@ def _header(
         f"# Search: the starting point ({start}), {how}; the same for every controller.\n"
         f"# Budget: {limit}. Box: {box}.\n"
         "# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths "
-        f"{', '.join(OBJECTIVE_PATHS)}; lockstep, nominal network, HIL seed 0; a run not "
-        "reaching done counts +inf (tick overruns rerun, at most twice).\n"
+        f"{', '.join(OBJECTIVE_PATHS)}; lockstep, nominal network, {_hil_seeds(repeats)}; "
+        "a run not reaching done counts +inf (tick overruns rerun, at most twice).\n"
         f"# Best: evaluation {best['n']}, mean path {best['path'] * 100:.2f} cm, mean trajectory "
         f"{best['trajectory'] * 100:.2f} cm. Date: {dt.date.today().isoformat()}; wall time "
         f"{wall / 60:.1f} min. Log: {kind}.json\n"
     )
+
+
+def _hil_seeds(repeats: int) -> str:
+    """The objective's HIL seeds in words (``repeats`` runs of every path: seeds 0..n-1)."""
+    return "HIL seed 0" if repeats == 1 else f"the mean over HIL seeds 0-{repeats - 1}"
 
 
 def _model_sha256(
@@ -733,7 +751,7 @@ def tune(
         "seed": seed,
         "repeats": repeats,
         "objective": "mean over objective_paths of RMSE_path + RMSE_trajectory, m; lockstep, "
-        "nominal network, HIL seed 0",
+        f"nominal network, {_hil_seeds(repeats)}",
         "objective_paths": list(OBJECTIVE_PATHS),
         "box": [vars(p) for p in params],
         "start": start,
