@@ -1,11 +1,17 @@
-# Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 60 --seed 0 --start tuned).
-# Search: the starting point (tuned), 32 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 60 closed-loop evaluations. Box: ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
-# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, HIL seed 0; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 47, mean path 1.10 cm, mean trajectory 2.07 cm. Date: 2026-12-18; wall time 5.4 min. Log: hybrid_contour.json
+# Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 60 --seed 0 --repeats 2 --start tuned).
+# Search: the starting point (tuned), 8 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
+# Budget: 60 closed-loop evaluations. Box: supply_gain.boom [0, 2], supply_gain.arm [0, 2], supply_margin.* [0, 3e+06], ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, the mean over HIL seeds 0-1; a run not reaching done counts +inf (tick overruns rerun, at most twice).
+# Best: evaluation 58, mean path 1.14 cm, mean trajectory 2.13 cm. Date: 2026-12-18; wall time 25.4 min. Log: hybrid_contour.json
 name: hybrid_contour
 controller:
   kind: hybrid
+  supply_gain:
+    boom: 0.125
+    arm: 0.0
+  supply_margin:
+    boom: 1000000.0
+    arm: 1000000.0
   ki:
     boom: 4.650301
     arm: 3.0
@@ -50,17 +56,18 @@ controller:
     arm: 0.5
 daemon: {}
 tuning:
-  objective_m: 0.03171
-  path_m: 0.01102
-  trajectory_m: 0.02069
-  evaluation: 47
+  objective_m: 0.03266
+  path_m: 0.01137
+  trajectory_m: 0.02129
+  evaluation: 58
   budget: 60
   evaluations: 60
-  machine_minutes: 112.45
+  machine_minutes: 214.48
   stopped: budget
   sampler: sobol
+  sobol_points: 8
   seed: 0
-  repeats: 1
+  repeats: 2
   start: tuned
   machine: excavator-39t
   machine_digest: 4e14097d1898849a382704264a517b57371cd4569a32618bd728e68e348d863d
