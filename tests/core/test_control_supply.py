@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from tests.core.test_control_damping import pressures
 
 from revnm.config import ConfigError
 from revnm.control.controllers import PDController, controller_from_config, joint_directions
@@ -35,31 +36,27 @@ def assist(gain: float = 0.5, margin: float = 1.0e6, limit: float = 0.3) -> Supp
     )
 
 
-def sides(cap: float, rod: float) -> np.ndarray:
-    return np.array([[cap, rod], [cap, rod]], float)
-
-
 def test_the_term_opens_the_valve_by_the_deficit_under_the_inlet_chamber() -> None:
     sa = assist(gain=0.3, margin=1.0e6)
     # boom (direction +1) raised: valve +, its inlet the cap (90 bar); arm (direction -1)
     # raised too: valve -, its inlet the rod (40 bar); supply 30 bar
-    out = sa.update([0.02, 0.02], sides(9.0e6, 4.0e6), 3.0e6)
+    out = sa.update([0.02, 0.02], pressures(9.0e6, 4.0e6), 3.0e6)
     assert out[0] == pytest.approx(0.3 * (9.0e6 + 1.0e6 - 3.0e6) / P_REF)
     assert out[1] == pytest.approx(-0.3 * (4.0e6 + 1.0e6 - 3.0e6) / P_REF)
     # lowered instead: the boom's inlet is its rod (40 bar), the arm's its cap (90 bar)
-    out = sa.update([-0.02, -0.02], sides(9.0e6, 4.0e6), 3.0e6)
+    out = sa.update([-0.02, -0.02], pressures(9.0e6, 4.0e6), 3.0e6)
     assert out[0] == pytest.approx(-0.3 * (4.0e6 + 1.0e6 - 3.0e6) / P_REF)
     assert out[1] == pytest.approx(0.3 * (9.0e6 + 1.0e6 - 3.0e6) / P_REF)
 
 
 def test_enough_supply_a_standing_reference_or_missing_pressures_give_nothing() -> None:
     sa = assist()
-    assert sa.update([0.02, -0.02], sides(9.0e6, 4.0e6), 2.0e7) == [0.0, 0.0]  # 200 bar
-    assert sa.update([0.004, -0.004], sides(9.0e6, 4.0e6), 3.0e6) == [0.0, 0.0]  # standing
+    assert sa.update([0.02, -0.02], pressures(9.0e6, 4.0e6), 2.0e7) == [0.0, 0.0]  # 200 bar
+    assert sa.update([0.004, -0.004], pressures(9.0e6, 4.0e6), 3.0e6) == [0.0, 0.0]  # standing
     assert sa.update([0.02, 0.02], None, 3.0e6) == [0.0, 0.0]
-    assert sa.update([0.02, 0.02], sides(9.0e6, 4.0e6), None) == [0.0, 0.0]
-    assert sa.update([0.02, 0.02], sides(9.0e6, 4.0e6), math.nan) == [0.0, 0.0]
-    p = sides(9.0e6, 4.0e6)
+    assert sa.update([0.02, 0.02], pressures(9.0e6, 4.0e6), None) == [0.0, 0.0]
+    assert sa.update([0.02, 0.02], pressures(9.0e6, 4.0e6), math.nan) == [0.0, 0.0]
+    p = pressures(9.0e6, 4.0e6)
     p[1] = np.nan  # the arm's transducers dropped out: the arm gets nothing, the boom its term
     out = sa.update([0.02, 0.02], p, 3.0e6)
     assert out[0] > 0.0 and out[1] == 0.0
@@ -67,7 +64,7 @@ def test_enough_supply_a_standing_reference_or_missing_pressures_give_nothing() 
 
 def test_the_term_is_bounded() -> None:
     sa = assist(gain=2.0, limit=0.25)
-    out = sa.update([0.05, -0.05], sides(3.0e7, 3.0e7), 2.5e6)  # 275 bar short
+    out = sa.update([0.05, -0.05], pressures(3.0e7, 3.0e7), 2.5e6)  # 275 bar short
     assert out == pytest.approx([0.25, 0.25])
 
 
@@ -118,7 +115,7 @@ def test_components_add_up_to_the_command() -> None:
         qd=zero,
         qdd=zero,
         u_applied=zero,
-        pressures=sides(9.0e6, 4.0e6),
+        pressures=pressures(9.0e6, 4.0e6),
         supply_pressure=3.0e6,
     )
     out = c.update(_raising(q + np.array([0.01, 0.0]), 0.02), m, T)
@@ -165,8 +162,7 @@ def test_in_the_loop_a_slow_raise_follows_with_half_the_pd_s_standing_error() ->
         for k in range(200):  # 10 s of a 0.01 rad/s raise of the boom, the arm standing
             q_ref = 0.01 * k * T
             q = np.array([joint.q, -1.5])
-            ref = Reference.at_rest(np.array([q_ref, -1.5]))
-            ref.qd[0] = 0.01
+            ref = _raising(np.array([q_ref, -1.5]), 0.01)
             zero = np.zeros(2)
             m = Measurement(
                 t=k * T,
@@ -174,7 +170,7 @@ def test_in_the_loop_a_slow_raise_follows_with_half_the_pd_s_standing_error() ->
                 qd=zero,
                 qdd=zero,
                 u_applied=zero,
-                pressures=sides(joint.load, 1.0e6),
+                pressures=pressures(joint.load, 1.0e6),
                 supply_pressure=supply,
             )
             u = float(c.update(ref, m, T).u[0]) * DIRECTION[0]  # the valve's sign raises q

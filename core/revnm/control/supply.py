@@ -83,9 +83,7 @@ class SupplyAssist:
         self.margin = checked_gains("supply_margin", margin)
         self.limit = checked_gains("supply_limit", limit, positive=True)
         self.direction = np.asarray(direction, dtype=float)
-        if not (speed > 0.0 and math.isfinite(speed)):
-            raise ValueError(f"supply_speed must be > 0 rad/s, got {speed}")
-        self.speed = float(speed)
+        self.speed = float(checked_gains("supply_speed", speed, positive=True))
         shape = self.direction.shape
         # update's per-joint constants as Python floats
         self._gain = (np.broadcast_to(self.gain, shape) / P_REF).tolist()
