@@ -101,6 +101,17 @@ class Kinematics:
             for qi, (a, b, offset, sign, closed) in zip(q, self._geometry, strict=True)
         ]
 
+    def moment_arms(self, q: list[float]) -> list[float]:
+        """:meth:`piston_jacobian` of one pose in Python floats (``q``: rad per joint, as a
+        list; m/rad): piston_geometry's J in math's sin, cos and sqrt. Real-time path (the
+        feedback's gain schedule, :mod:`revnm.control.schedule`)."""
+        out = []
+        for qi, (a, b, offset, sign, _) in zip(q, self._geometry, strict=True):
+            theta = offset + sign * qi
+            length = math.sqrt(a * a + b * b - 2.0 * a * b * math.cos(theta))
+            out.append(sign * a * b * math.sin(theta) / length)
+        return out
+
     @property
     def lengths(self) -> tuple[float, ...]:
         """:attr:`link_length` as Python floats, m (cached: the real-time path's form)."""

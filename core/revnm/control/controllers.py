@@ -51,6 +51,7 @@ from revnm.control.damping import (
     residual_observer_from_config,
 )
 from revnm.control.estimation import Measurement
+from revnm.control.schedule import MomentArmSchedule, moment_arm_schedule_from_config
 from revnm.control.supply import SupplyAssist, supply_assist_from_config
 from revnm.control.trajectory import Reference
 from revnm.kinematics import Kinematics
@@ -213,6 +214,7 @@ class PDController:
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
         supply: SupplyAssist | None = None,
+        schedule: MomentArmSchedule | None = None,
     ) -> None:
         self.gains = gains
         self.direction = np.asarray(direction, dtype=float)
@@ -220,6 +222,8 @@ class PDController:
         self.contour = contour if contour is not None and contour.active else None
         self.damping = damping if damping is not None and damping.active else None
         self.supply = supply if supply is not None and supply.active else None
+        self.schedule = schedule if schedule is not None and schedule.active else None
+        self._feedback_scale: list[float] | None = None  # this tick's schedule factors
         self.component_names = self._option_names(type(self).component_names)
         # direction * gain per joint as Python floats, the product numpy forms first in
         # d * kp * (q_ref - q): the tick's PD in floats gives the same bits (see _pd)
@@ -267,6 +271,10 @@ class PDController:
         rq, rqd = _floats(ref.q), _floats(ref.qd)
         p = [a * (r - q) for a, r, q in zip(self._dkp, rq, _floats(m.q), strict=True)]
         d = [a * (r - q) for a, r, q in zip(self._dkd, rqd, _floats(m.qd), strict=True)]
+        if self.schedule is not None:  # the moment-arm schedule of the feedback (schedule.py)
+            self._feedback_scale = g = self.schedule.factors(rq)
+            p = [a * b for a, b in zip(g, p, strict=True)]
+            d = [a * b for a, b in zip(g, d, strict=True)]
         f = [a * r for a, r in zip(self._dkff, rqd, strict=True)]
         rows = np.array((p, d, f))  # one build, the components as its rows (views)
         parts = {"proportional": rows[0], "derivative": rows[1], "feedforward": rows[2]}
@@ -296,15 +304,22 @@ class PDController:
         hold: bool,
     ) -> list[float]:
         """``v`` plus the integral action and the contour feedback (valve side of the
-        joint-space sum, like the PD), when configured. Real-time path (floats in and out, as
-        :meth:`_pd`)."""
+        joint-space sum, like the PD), when configured, both scaled by this tick's moment-arm
+        schedule like the PD (:meth:`_pd_parts` computed it). Real-time path (floats in and
+        out, as :meth:`_pd`)."""
+        g = self._feedback_scale if self.schedule is not None else None
         if self.integrator is not None:
             w = self.integrator.update(ref.q - m.q, dt, hold=hold)
-            parts["integral"] = i = self.direction * w
+            i = self.direction * w
+            if g is not None:
+                i = i * np.array(g)
+            parts["integral"] = i
             v = [a + b for a, b in zip(v, i.tolist(), strict=True)]
         if self.contour is not None:
             w_c = self.contour.update(_floats(m.q), ref.p, ref.pd, dt, hold=hold)
             c = [d * w for d, w in zip(self._direction, w_c, strict=True)]
+            if g is not None:
+                c = [a * b for a, b in zip(g, c, strict=True)]
             parts["contour"] = np.array(c)
             v = [a + b for a, b in zip(v, c, strict=True)]
         return v
@@ -439,6 +454,7 @@ class DeadZoneCompensatedPD(PDController):
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
         supply: SupplyAssist | None = None,
+        schedule: MomentArmSchedule | None = None,
     ) -> None:
         super().__init__(
             gains,
@@ -447,6 +463,7 @@ class DeadZoneCompensatedPD(PDController):
             integrator=integrator,
             contour=contour,
             supply=supply,
+            schedule=schedule,
         )
         scale = np.broadcast_to(np.asarray(scale, dtype=float), self.direction.shape).copy()
         if np.any(~((scale >= 0.0) & (scale <= 1.0))):
@@ -573,7 +590,10 @@ def controller_from_config(
     (m/s, default 0.01); the supply-deficit feedforward for every kind
     (:mod:`revnm.control.supply`, :data:`~revnm.control.supply.SUPPLY_KEYS`; off by default):
     ``supply_gain`` (command per 100 bar), ``supply_margin`` (Pa, default 1e6),
-    ``supply_limit`` (default 0.3), ``supply_speed`` (rad/s, default 0.005).
+    ``supply_limit`` (default 0.3), ``supply_speed`` (rad/s, default 0.005); the moment-arm
+    gain schedule of the feedback for every kind (:mod:`revnm.control.schedule`,
+    :data:`~revnm.control.schedule.SCHEDULE_KEYS`; off by default): ``schedule_exponent``
+    (one number or per joint, 0-4).
     """
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
@@ -599,6 +619,7 @@ def controller_from_config(
         "integrator": integrator,
         "contour": contour,
         "supply": supply,
+        "schedule": moment_arm_schedule_from_config(sec, machine),
     }
     if kind == "pd":
         sec.done()

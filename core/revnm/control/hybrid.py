@@ -92,6 +92,7 @@ from revnm.control.controllers import (
 from revnm.control.damping import ErrorIntegrator, PressureFeedback, ResidualObserver
 from revnm.control.estimation import DerivativeEstimator, Measurement, make_measurement
 from revnm.control.features import FeatureError, FeatureHistory, FeatureLayout
+from revnm.control.schedule import MomentArmSchedule
 from revnm.control.supply import SupplyAssist
 from revnm.control.trajectory import Reference
 from revnm.model_format import min_max_scale
@@ -296,6 +297,7 @@ class HybridController(DeadZoneCompensatedPD):
         integrator: ErrorIntegrator | None = None,
         contour: ContourFeedback | None = None,
         supply: SupplyAssist | None = None,
+        schedule: MomentArmSchedule | None = None,
     ) -> None:
         self.observer = observer if observer is not None and observer.active else None
         super().__init__(
@@ -309,6 +311,7 @@ class HybridController(DeadZoneCompensatedPD):
             integrator=integrator,
             contour=contour,
             supply=supply,
+            schedule=schedule,
         )
         self.backstepping = backstepping
         self.r1, self.r2, self.r3 = backstepping_coefficients(backstepping)

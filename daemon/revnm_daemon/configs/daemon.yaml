@@ -53,6 +53,9 @@ control:                      # revnm.control.ControlLoop.from_config
     # supply_gain (command per 100 bar the supply stands below the chamber the joint must
     # fill, one number or per joint), supply_margin (Pa, 1e6), supply_limit (0.3),
     # supply_speed (rad/s, 0.005).
+    # Moment-arm gain schedule (revnm.control.schedule, any kind; needs only the joints'
+    # cylinder geometry): schedule_exponent (0..4, one number or per joint; 0 off): the
+    # feedback's gain times (J(q_ref) / J(q_mid)) ^ exponent, J the cylinder's moment arm.
   # Optional sections, defaults documented in revnm.control: approach, limits, start, checks,
   # estimator and the motion monitor (stuck sensor or valve, failed pump: a latched fault):
   # monitor: {max_error: 0.15, error_time: 0.25, stall_time: 3.0, hard_command: 0.4,
