@@ -57,12 +57,14 @@ def test_a_damped_warm_start_begins_at_its_kinds_tuned_gains(tmp_path: Path) -> 
 def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     for kind in ("pd", "pd_compensated", "hybrid"):
         contour = BOXES[f"{kind}_contour"]
-        # its own first (refined first): the supply-deficit feedforward, the joint integral,
-        # then the dead-zone inverse's switch where there is one
+        # its own first (refined first): the moment-arm schedule, the supply-deficit
+        # feedforward, the joint integral, then the dead-zone inverse's switch where there is one
         switch = [] if kind == "pd" else ["compensation_switch.boom", "compensation_switch.arm"]
-        own = 3 + 2 + len(switch) + 4
+        own = 2 + 3 + 2 + len(switch) + 4
         assert contour[own:] == BOXES[f"{kind}_damped"]
         assert [p.key for p in contour[:own]] == [
+            "schedule_exponent.boom",
+            "schedule_exponent.arm",
             "supply_gain.boom",
             "supply_gain.arm",
             "supply_margin.*",
@@ -78,6 +80,8 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
         assert BASES[f"{kind}_contour"]["ki"] == {"boom": 3.0, "arm": 3.0}
         # the feedforward starts off (0: a warm start from a file without it is that file)
         assert BASES[f"{kind}_contour"]["supply_gain"] == {"boom": 0.0, "arm": 0.0}
+        # the schedule starts at feedback on the piston's error
+        assert BASES[f"{kind}_contour"]["schedule_exponent"] == {"boom": 1.0, "arm": 1.0}
         assert "ki" not in BASES[f"{kind}_damped"]  # damping alone
         assert kind_of(f"{kind}_contour") == kind
         assert parent_of(f"{kind}_contour") == f"{kind}_damped"
@@ -87,6 +91,7 @@ def test_every_kind_has_a_contour_variant_on_its_damped_one() -> None:
     controller = controller_from_config(section, load_machine())
     assert controller.contour is not None and "contour" in controller.component_names
     assert controller.integrator is not None and "integral" in controller.component_names
+    assert controller.schedule is not None  # the box's middle: exponent 1
     np.testing.assert_allclose(controller.contour.gain, [2.0**0.5] * 2, rtol=1e-5)
     np.testing.assert_allclose(controller.switch, [0.5, 0.5])
     assert controller.supply is not None and "supply" in controller.component_names

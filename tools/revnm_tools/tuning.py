@@ -232,11 +232,21 @@ _SUPPLY = [
     Param("supply_gain.arm", 0.0, 2.0, log=False),
     Param("supply_margin.*", 0.0, 3.0e6, log=False),
 ]
+# First of all, the moment-arm gain schedule (revnm.control.schedule: the feedback's gain as
+# (J(q_ref) / J(q_mid)) ^ exponent, J the cylinder's moment arm; 0 = off), linear 0-2 per joint,
+# from 1 (BASES: feedback on the piston's error, where the crossover stays put as the boom
+# rises; a hand sweep on the 39 t found it let the boom's kp go from 20 to 30, one step of the
+# refinement, without the experiment circle's ringing: docs/PRECISION.md, "The moment arm").
+_SCHEDULE = [
+    Param("schedule_exponent.boom", 0.0, 2.0, log=False),
+    Param("schedule_exponent.arm", 0.0, 2.0, log=False),
+]
 _DEAD_ZONE_INVERSE = tuple(k for k in CONTROLLER_KINDS if k != "pd")
 """The kinds with a dead-zone inverse (whose contour variant tunes its switch)."""
 BOXES.update(
     {
-        f"{k}{CONTOUR}": _SUPPLY
+        f"{k}{CONTOUR}": _SCHEDULE
+        + _SUPPLY
         + _INTEGRAL
         + (_SWITCH if k in _DEAD_ZONE_INVERSE else [])
         + _CONTOUR
@@ -289,6 +299,7 @@ def _bases() -> dict[str, dict[str, Any]]:
         "ki": {"boom": 3.0, "arm": 3.0},
         "supply_gain": {"boom": 0.0, "arm": 0.0},
         "supply_margin": {"boom": 1.0e6, "arm": 1.0e6},
+        "schedule_exponent": {"boom": 1.0, "arm": 1.0},
     }
     bases = {"pd": pd, "pd_compensated": comp, "hybrid": hybrid}
     damped = {f"{k}{DAMPED}": dict(v, **damping) for k, v in bases.items()}
@@ -307,8 +318,8 @@ BASES: dict[str, dict[str, Any]] = _bases()
 (the controller's default), smoothing 0.1 s, the whole inversion, no preview; a damped variant:
 its kind's plus a pressure gain of 0.1 per 100 bar with a 0.5 Hz corner; a contour variant: the
 damped one's plus a contour gain of 1 u/rad, an integral of 0.5 u/(rad s) clamped at 0.05
-(and the dead-zone inverse's switch on the PD sum, as in the paper, and the supply-deficit
-feedforward off, with a 10 bar margin)."""
+(and the dead-zone inverse's switch on the PD sum, as in the paper, the supply-deficit
+feedforward off, with a 10 bar margin, and the moment-arm schedule's exponent 1)."""
 
 
 def starting_point(kind: str, start: str, out_dir: Path = TUNED_DIR) -> dict[str, Any]:
