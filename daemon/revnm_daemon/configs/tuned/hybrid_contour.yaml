@@ -1,38 +1,41 @@
 # Tuned hybrid_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py hybrid_contour --budget 60 --seed 0 --repeats 2 --start tuned).
 # Search: the starting point (tuned), 8 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 60 closed-loop evaluations. Box: supply_gain.boom [0, 2], supply_gain.arm [0, 2], supply_margin.* [0, 3e+06], ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Budget: 60 closed-loop evaluations. Box: schedule_exponent.boom [0, 2], schedule_exponent.arm [0, 2], supply_gain.boom [0, 2], supply_gain.arm [0, 2], supply_margin.* [0, 3e+06], ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], k1.* [0.6, 5] log, k2.* [0.6, 5] log, k3.* [0.6, 5] log, smoothing_time [0, 0.4], inversion_share [0, 1], preview [0, 0.2], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, the mean over HIL seeds 0-1; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 58, mean path 1.14 cm, mean trajectory 2.13 cm. Date: 2026-12-18; wall time 25.4 min. Log: hybrid_contour.json
+# Best: evaluation 49, mean path 0.89 cm, mean trajectory 1.70 cm. Date: 2026-12-18; wall time 22.6 min. Log: hybrid_contour.json
 name: hybrid_contour
 controller:
   kind: hybrid
+  schedule_exponent:
+    boom: 1.25
+    arm: 0.75
   supply_gain:
-    boom: 0.125
-    arm: 0.0
+    boom: 0.375
+    arm: 0.25
   supply_margin:
-    boom: 1000000.0
-    arm: 1000000.0
+    boom: 1375000.0
+    arm: 1375000.0
   ki:
-    boom: 4.650301
+    boom: 3.0
     arm: 3.0
   compensation_switch:
-    boom: 0.125
+    boom: 0.25
     arm: 0.0
   contour_gain:
     boom: 0.515669
     arm: 1.0
   contour_ki:
-    boom: 10.0
-    arm: 10.0
+    boom: 19.392274
+    arm: 19.392274
   contour_limit:
     boom: 0.034383
     arm: 0.034383
   kp:
-    boom: 20.0
+    boom: 29.906976
     arm: 10.031105
   kd:
-    boom: 0.632456
-    arm: 0.177828
+    boom: 0.355656
+    arm: 0.316228
   scale:
     boom: 0.75
     arm: 0.5
@@ -40,11 +43,11 @@ controller:
     boom: 0.6
     arm: 0.6
   k2:
-    boom: 0.7
-    arm: 0.7
-  k3:
     boom: 0.912432
     arm: 0.912432
+  k3:
+    boom: 1.189331
+    arm: 1.189331
   smoothing_time: 0.05
   inversion_share: 0.75
   preview: 0.025
@@ -56,13 +59,13 @@ controller:
     arm: 0.5
 daemon: {}
 tuning:
-  objective_m: 0.03266
-  path_m: 0.01137
-  trajectory_m: 0.02129
-  evaluation: 58
+  objective_m: 0.02595
+  path_m: 0.00894
+  trajectory_m: 0.01701
+  evaluation: 49
   budget: 60
   evaluations: 60
-  machine_minutes: 214.48
+  machine_minutes: 214.67
   stopped: budget
   sampler: sobol
   sobol_points: 8

@@ -1,41 +1,44 @@
 # Tuned pd_compensated_contour controller (revnm_tools.tuning; rerun: tools/tune_gains.py pd_compensated_contour --budget 60 --seed 0 --repeats 2 --start tuned).
 # Search: the starting point (tuned), 8 scrambled Sobol points (seed 0), then coordinate refinement (step 0.125, halving); the same for every controller.
-# Budget: 60 closed-loop evaluations. Box: supply_gain.boom [0, 2], supply_gain.arm [0, 2], supply_margin.* [0, 3e+06], ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
+# Budget: 60 closed-loop evaluations. Box: schedule_exponent.boom [0, 2], schedule_exponent.arm [0, 2], supply_gain.boom [0, 2], supply_gain.arm [0, 2], supply_margin.* [0, 3e+06], ki.boom [0.3, 10] log, ki.arm [0.3, 10] log, compensation_switch.boom [0, 1], compensation_switch.arm [0, 1], contour_gain.boom [0.1, 20] log, contour_gain.arm [0.1, 20] log, contour_ki.* [0.5, 100] log, contour_limit.* [0.01, 0.2] log, kp.boom [4, 100] log, kp.arm [3, 75] log, kd.boom [0.02, 2] log, kd.arm [0.01, 1] log, scale.boom [0, 1], scale.arm [0, 1], pressure_gain.boom [0.01, 1] log, pressure_gain.arm [0.01, 1] log, pressure_cutoff.* [0.1, 2] log.
 # Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths simulation_circle, experiment_circle, lift_stroke, s_curve; lockstep, nominal network, the mean over HIL seeds 0-1; a run not reaching done counts +inf (tick overruns rerun, at most twice).
-# Best: evaluation 59, mean path 1.18 cm, mean trajectory 3.94 cm. Date: 2026-12-18; wall time 24.0 min. Log: pd_compensated_contour.json
+# Best: evaluation 59, mean path 1.03 cm, mean trajectory 3.42 cm. Date: 2026-12-18; wall time 21.7 min. Log: pd_compensated_contour.json
 name: pd_compensated_contour
 controller:
   kind: pd_compensated
+  schedule_exponent:
+    boom: 1.0
+    arm: 0.75
   supply_gain:
-    boom: 0.5
-    arm: 0.25
+    boom: 0.75
+    arm: 0.0
   supply_margin:
-    boom: 1000000.0
-    arm: 1000000.0
+    boom: 1750000.0
+    arm: 1750000.0
   ki:
-    boom: 0.805456
+    boom: 1.248538
     arm: 3.0
   compensation_switch:
     boom: 0.375
     arm: 0.0
   contour_gain:
-    boom: 0.265915
+    boom: 0.51567
     arm: 1.939227
   contour_ki:
     boom: 10.0
     arm: 10.0
   contour_limit:
-    boom: 0.072711
-    arm: 0.072711
+    boom: 0.105737
+    arm: 0.105737
   kp:
     boom: 71.129227
-    arm: 24.565726
+    arm: 36.734328
   kd:
     boom: 0.192485
     arm: 0.08196
   scale:
-    boom: 0.808413
-    arm: 0.721064
+    boom: 0.933413
+    arm: 0.596064
   pressure_gain:
     boom: 1.0
     arm: 0.73173
@@ -44,13 +47,13 @@ controller:
     arm: 0.230069
 daemon: {}
 tuning:
-  objective_m: 0.05123
-  path_m: 0.01182
-  trajectory_m: 0.03941
+  objective_m: 0.04455
+  path_m: 0.01034
+  trajectory_m: 0.03421
   evaluation: 59
   budget: 60
   evaluations: 60
-  machine_minutes: 213.42
+  machine_minutes: 214.61
   stopped: budget
   sampler: sobol
   sobol_points: 8
