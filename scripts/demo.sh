@@ -6,8 +6,8 @@
 # damping option, and both with damping and contour feedback, each with its tuned gains) runs
 # on every path: the tuning set (both circles
 # of the paper, a fast lift stroke and a slow S curve: the only paths the gain search saw), the
-# held-out set (nine paths of other kinds: grading, wall, circles large and small, figure eight,
-# fast and short strokes, a ramp, a second digging pass) and the shipped line and digging pass; three HIL seeds on a clean
+# held-out set (ten paths of other kinds: grading, wall, circles large and small, figure eight,
+# fast and short strokes, a ramp, a second digging pass, a levelling stroke at loading height) and the shipped line and digging pass; three HIL seeds on a clean
 # network, then one with 5 % loss and 10 +- 5 ms jitter. The tables are printed; report.json,
 # table.md, figures and the runs' telemetry go to out/evaluation/ and out/evaluation-net5/.
 set -euo pipefail

@@ -41,9 +41,10 @@ direction of travel, :func:`revnm_tools.metrics.polyline_projection`) of the cou
 Path sets (:mod:`revnm_tools.path_sets`, ``--path-set tuning|held_out|shipped|all``, default
 all; ``--paths`` names any path, with a set: added to it): the tuning set is what the tuner's
 objective scores (the paper's circles, a fast lift stroke and a slow S curve), the held-out set
-nine paths it never sees (grading stroke, wall, large slow circle, small fast circle, figure
+ten paths it never sees (grading stroke, wall, large slow circle, small fast circle, figure
 eight, two strokes near the joint rate limits, one of them 2.35 s, a slow ramp, a second digging
-pass), the shipped set the line and dig of before. Table 2 reports each set in its own table.
+pass, a levelling stroke at loading height), the shipped set the line and dig of before.
+Table 2 reports each set in its own table.
 
 Seeds (``--seeds 0 1 2``; ``--seed N`` alone is one): every run once per HIL seed (noise and
 faults); the table gives per controller x path the mean over the seeds and (min-max) over them,

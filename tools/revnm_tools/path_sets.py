@@ -11,8 +11,10 @@ Three named sets (``revnm-evaluate --path-set NAME``; ``all`` is their union in 
   grading stroke, a vertical wall stroke, a large slow circle low in the workspace, a small
   fast circle, a figure eight, two strokes near the joint speed limits (one arm-limited,
   horizontal; one boom-limited, diagonal and shorter than 3 s), a slow ramp stroke (a sloped
-  grading pass) and a digging pass unlike the shipped one. Table 2 reports them apart from the
-  tuning set: a controller must not be judged on the paths it was tuned on.
+  grading pass), a digging pass unlike the shipped one and a levelling stroke at loading
+  height (high in the workspace, where of the tuning set only the experiment circle goes).
+  Table 2 reports them apart from the tuning set: a controller must not be judged on the
+  paths it was tuned on.
 - ``shipped``: the line and the digging pass the evaluation had before the split. Neither the
   tuner nor the held-out goals use them; they stay so earlier tables can be compared.
 
@@ -112,6 +114,13 @@ HELD_OUT: dict[str, Shape] = {
         times=(0.0, 2.5, 6.0, 8.5, 11.0),
         note="digging pass unlike the shipped dig: penetrate far out, a long low drag, "
              "lift out close in (11 s)",
+    ),
+    "high_stroke": Shape(
+        "line", ((1.2, 3.5), (-0.8, 3.5)), duration=8.0,
+        note="levelling stroke at loading height: 2 R at constant height, 3.5 R above the "
+             "simulation circle's centre, far to near, rest to rest in 8 s (the boom at "
+             "0.53-0.64 rad on the 39 t, where of the tuning set only the experiment circle "
+             "goes: the cylinders' moment arms short, the gains' schedule at work)",
     ),
 }
 """The held-out paths (see the module doc), by name."""
