@@ -217,6 +217,28 @@ def test_model_fault_pd_alone_in_the_same_tick_reported_once(fail: str) -> None:
     assert out.fault is None and np.all(out.observations["model_fault"] == 0.0)
 
 
+def test_a_model_fault_holds_the_integrators_until_the_model_answers_again() -> None:
+    """While PD alone answers, the joint integral stands still (no windup against the missing
+    feedforward); before and after the fault it integrates."""
+    model = ChainModel()
+    c = controller_from_config({"kind": "hybrid", "kp": 3.0, "ki": 2.0}, MACHINE, model=model)
+
+    def tick(k: int):
+        ref = reference(k * T)
+        return c.update(ref, measurement(k * T, ref.q - 0.01), T)  # 10 mrad behind
+
+    integral = [tick(k).components["integral"].copy() for k in range(10)]
+    assert np.all(np.abs(integral[-1]) > np.abs(integral[-2]))  # integrating
+    model.fail = "nan"
+    held = [tick(k) for k in range(10, 14)]
+    for out in held:
+        assert np.all(out.observations["model_fault"] == 1.0)
+        np.testing.assert_array_equal(out.components["integral"], integral[-1])
+    model.fail = None
+    after = [tick(k).components["integral"] for k in range(14, 16)]
+    assert np.all(np.abs(after[-1]) > np.abs(integral[-1]))
+
+
 def test_inputs_are_clipped_to_the_training_range_and_far_outside_is_a_fault() -> None:
     model = ChainModel()
     c = hybrid(model, input_margin=0.05, reject_margin=0.5)

@@ -54,7 +54,12 @@ Limiting (paper: "limiting is necessary for the input and output data"):
     or a non-finite model output makes the tick a *model fault*;
   * output: |u_inv| beyond ``reject_command`` is a model fault; otherwise u_inv is clipped to
     +-``command_limit``.
-On a model fault the inversion term is 0 in that same tick: PD alone answers. The first tick
+On a model fault the inversion term is 0 in that same tick: PD alone answers, with the
+integrators (joint integral, contour integral) held at their values while the fault lasts: the
+error they would integrate then is the missing feedforward's, not a bias, and a windup against
+it overshoots when the model returns (the reliability campaign's model item on the contour
+hybrid, boom kp 30: path 1.81 cm integrating through the faults, 1.03 held, PD alone 1.14;
+docs/PRECISION.md). The first tick
 of each run of faults reports it in ``ControlOutput.fault`` (the loop tells the supervisor,
 which logs "PD takes over") and ``notes``; every faulted tick counts in the ``model_fault``
 observation (telemetry). Before the feature history is full (the first ``window`` ticks after
@@ -464,7 +469,8 @@ class HybridController(DeadZoneCompensatedPD):
             self._in_fault = False
         parts["inversion"] = None  # (its place among the components; the array below)
         v = [a + b for a, b in zip(v, inversion, strict=True)]
-        v = self._integrated(v, parts, reference, m, dt, hold_integrators)
+        hold = hold_integrators or fault is not None  # no windup against a missing feedforward
+        v = self._integrated(v, parts, reference, m, dt, hold)
         residual_array = None
         if self.observer is not None:  # the model's unpredicted rate, fed back (damping.py)
             residual_array = np.array(residual)
