@@ -101,6 +101,25 @@ def test_another_machine_needs_a_cab(capsys: pytest.CaptureFixture[str]) -> None
     assert exc.value.code == 2 and "need --cab" in capsys.readouterr().err
 
 
+def test_a_cab_that_never_arms_gives_an_empty_report_and_exit_1(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A cab port where nobody answers: the session stops on the arm timeout before its first
+    run; the report says so (no runs) instead of a traceback, and the exit code is 1."""
+    import socket  # noqa: PLC0415
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        port = silent.getsockname()[1]
+        out = tmp_path / "out"
+        code = ev.main(["--cab", f"127.0.0.1:{port}", "--listen", "127.0.0.1:0",
+                        "--machine", "excavator-39t", "--controllers", "pd", "--paths", "line",
+                        "--arm-timeout", "1", "--out", str(out)])  # fmt: skip
+    assert code == 1
+    assert json.loads((out / "report.json").read_text())["runs"] == []
+    assert "not armed within 1 s" in capsys.readouterr().out
+
+
 async def test_evaluate_against_a_cab_from_the_daemons_telemetry(tmp_path: Path) -> None:
     """One short path, one controller, through --cab: finite eq 33 numbers computed from the
     daemon's telemetry (the cab keeps no record here: there is none to read)."""

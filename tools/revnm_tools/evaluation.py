@@ -1168,6 +1168,8 @@ def _plots(
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     written: list[str] = []
+    if not results:  # (a session stopped before its first run: nothing to draw)
+        return written
     fault = "none" if any(r.faults == "none" for r in results) else results[0].faults
     seeds = [r.seed for r in results if r.seed is not None]
     seed = min(seeds) if seeds else None  # one seed's runs: the figures show one of each
