@@ -223,15 +223,6 @@ _SWITCH = [
     Param("compensation_switch.arm", 0.0, 1.0, log=False),
 ]
 _INTEGRAL = [Param("ki.boom", 0.3, 10.0), Param("ki.arm", 0.3, 10.0)]
-# First of all, the supply-deficit feedforward (revnm.control.supply: the spool opened further
-# while the supply stands below the pressure of the chamber the joint must fill, the
-# open-centre bypass's load-dependent breakaway; command per 100 bar, linear from 0 = off,
-# which is where the warm start has it) and its margin (Pa, one number for both joints).
-_SUPPLY = [
-    Param("supply_gain.boom", 0.0, 2.0, log=False),
-    Param("supply_gain.arm", 0.0, 2.0, log=False),
-    Param("supply_margin.*", 0.0, 3.0e6, log=False),
-]
 # First of all, the moment-arm gain schedule (revnm.control.schedule: the feedback's gain as
 # (J(q_ref) / J(q_mid)) ^ exponent, J the cylinder's moment arm; 0 = off), linear 0-2 per joint,
 # from 1 (BASES: feedback on the piston's error, where the crossover stays put as the boom
@@ -240,6 +231,15 @@ _SUPPLY = [
 _SCHEDULE = [
     Param("schedule_exponent.boom", 0.0, 2.0, log=False),
     Param("schedule_exponent.arm", 0.0, 2.0, log=False),
+]
+# Then the supply-deficit feedforward (revnm.control.supply: the spool opened further
+# while the supply stands below the pressure of the chamber the joint must fill, the
+# open-centre bypass's load-dependent breakaway; command per 100 bar, linear from 0 = off,
+# which is where the warm start has it) and its margin (Pa, one number for both joints).
+_SUPPLY = [
+    Param("supply_gain.boom", 0.0, 2.0, log=False),
+    Param("supply_gain.arm", 0.0, 2.0, log=False),
+    Param("supply_margin.*", 0.0, 3.0e6, log=False),
 ]
 _DEAD_ZONE_INVERSE = tuple(k for k in CONTROLLER_KINDS if k != "pd")
 """The kinds with a dead-zone inverse (whose contour variant tunes its switch)."""

@@ -307,7 +307,7 @@ class PDController:
         joint-space sum, like the PD), when configured, both scaled by this tick's moment-arm
         schedule like the PD (:meth:`_pd_parts` computed it). Real-time path (floats in and
         out, as :meth:`_pd`)."""
-        g = self._feedback_scale if self.schedule is not None else None
+        g = self._feedback_scale  # None without a schedule
         if self.integrator is not None:
             w = self.integrator.update(ref.q - m.q, dt, hold=hold)
             i = self.direction * w

@@ -69,10 +69,10 @@ class MomentArmSchedule:
             raise ValueError(f"schedule_exponent must be <= {MAX_EXPONENT:g}, got {exponent}")
         self.kinematics = kinematics
         lo, hi = kinematics.joint_limits()
-        mid = (lo + hi) / 2.0
-        self.mid = mid
+        #: q_mid per joint, rad: the middle of the joint's range, where the factor is 1
+        self.mid = (lo + hi) / 2.0
         #: J at q_mid per joint, m/rad (the joint_directions check keeps J's sign over a stroke)
-        self.reference_arm = np.abs(kinematics.piston_jacobian(mid))
+        self.reference_arm = np.abs(kinematics.piston_jacobian(self.mid))
         arms = np.abs(kinematics.piston_jacobian(np.linspace(lo, hi, 65)))
         if np.any(~(arms > 0.0)):
             raise ValueError("a cylinder's moment arm vanishes inside its stroke")
