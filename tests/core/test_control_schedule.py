@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from tests.core.test_control_controllers import measurement
 from tests.core.test_control_hybrid import ChainModel
 
 from revnm.config import ConfigError
@@ -81,11 +82,6 @@ def test_config_schedules_only_when_asked() -> None:
             controller_from_config({"kind": "pd", "schedule_exponent": bad}, MACHINE)
 
 
-def _measurement(q: np.ndarray, qd: np.ndarray | None = None) -> Measurement:
-    zero = np.zeros(2)
-    return Measurement(t=0.0, q=q, qd=zero if qd is None else qd, qdd=zero, u_applied=zero)
-
-
 def test_the_feedback_terms_follow_the_factor_and_the_rest_does_not() -> None:
     """proportional, derivative, integral and contour scale by f(q_ref); the dead-zone inverse
     and the valve-side terms are computed on the scaled sum as without a schedule."""
@@ -104,7 +100,7 @@ def test_the_feedback_terms_follow_the_factor_and_the_rest_does_not() -> None:
     zero = np.zeros(2)
     tip = KIN.tip_position(q_ref)
     ref = Reference(q_ref, qd_ref, zero, zero, tip, KIN.tip_jacobian(q_ref) @ qd_ref)
-    m = _measurement(q_ref - np.array([0.004, -0.003]), np.array([0.04, -0.04]))
+    m = measurement(q_ref - np.array([0.004, -0.003]), np.array([0.04, -0.04]))
     factor = np.array(scheduled.schedule.factors(q_ref.tolist()))
     assert np.all(factor < 0.9)  # both joints' moment arms short here
     a, b = plain.update(ref, m, T), scheduled.update(ref, m, T)
@@ -121,7 +117,7 @@ def test_with_the_exponent_0_the_commands_are_the_same_bits() -> None:
     plain = controller_from_config(section, MACHINE)
     off = controller_from_config(dict(section, schedule_exponent=0.0), MACHINE)
     ref = Reference.at_rest(np.array([0.5, -1.9]))
-    m = _measurement(np.array([0.49, -1.91]))
+    m = measurement(np.array([0.49, -1.91]))
     assert plain.update(ref, m, T).u.tobytes() == off.update(ref, m, T).u.tobytes()
 
 
@@ -158,7 +154,7 @@ def _regulate(q_ref: float, exponent: float) -> np.ndarray:
     held = 0.0
     errors = []
     for _ in range(200):
-        u = float(c.update(ref, _measurement(q.copy()), T).u[0]) * DIRECTION[0]
+        u = float(c.update(ref, measurement(q), T).u[0]) * DIRECTION[0]
         j = abs(KIN.moment_arms(q.tolist())[0])
         q[0] += T * rate_gain * (j_mid / j) * held  # the valve acts on last period's command
         held = u
