@@ -11,8 +11,10 @@ Search (identical for every controller; only the parameter box differs, see :dat
    cost) as scrambled Sobol points (``scipy.stats.qmc.Sobol``, seeded) over the box, mapped
    per parameter linearly or log-uniformly (gains: log scale);
 3. the rest of the budget: coordinate refinement around the best point in the unit cube: for
-   each parameter in turn try best +- step (clipped to the box; a point already run is not
-   run again), keep any improvement; after a round without improvement the step halves
+   each joint move of the box (:data:`JOINT_MOVES`: parameters that pay only together, moved
+   at once), then each parameter in turn, try best +- step (clipped to the box; a point
+   already run is not run again), keep any improvement and, while it improves, step on in
+   the same direction (a pattern move); after a round without improvement the step halves
    (0.125, 0.0625, ...).
 
 Objective (m): RMSE_path + RMSE_trajectory of eq 33 (:mod:`revnm_tools.evaluation`), the mean
@@ -257,6 +259,46 @@ BOXES.update(
 """Search box per controller kind (see the comment above)."""
 
 
+@dataclass(frozen=True)
+class JointMove:
+    """A direction of the refinement that moves several parameters at once: ``weights`` maps
+    box keys to their share of one step (in unit-cube coordinates: 1 is a whole step)."""
+
+    name: str
+    weights: tuple[tuple[str, float], ...]
+
+    def vector(self, params: Sequence[Param]) -> np.ndarray:
+        """The move's direction in the unit cube of ``params`` (every key must be there)."""
+        keys = [p.key for p in params]
+        v = np.zeros(len(params))
+        for key, weight in self.weights:
+            v[keys.index(key)] = weight
+        return v
+
+
+_DAMPING_WITH_GAIN = (
+    ("pressure_gain.boom", 1.0), ("pressure_gain.arm", 1.0),
+    ("kp.boom", 1.0 / 3.0), ("kp.arm", 1.0 / 3.0),
+)  # fmt: skip
+JOINT_MOVES: tuple[JointMove, ...] = (JointMove("damping with gain", _DAMPING_WITH_GAIN),)
+"""Parameters that pay only together, so that a search stepping one at a time cannot find
+them (docs/PRECISION.md, "The loop's limit"): the pressure feedback damps the oil column's
+resonance, which is what holds kp down, so more damping pays only with more gain, and more
+gain only with more damping. On the 39 t's tuning set pressure gain 0.1 -> 0.3 alone gave
+2.60 -> 2.57 cm, kp x 1.3 alone 3.58, the two together 2.41; on the 22 t through the wire
+pressure gain 0.6 with kp x 1.3 3.13 against 3.93 (alone 3.40 / 5.08). One step of 1/8 moves
+both joints' pressure gains x 1.78 (their box spans two decades) and their kp x 1.14 (a third
+of a step: their box spans 25 x), so the 39 t's pair is two steps (the pattern move takes
+the second at once). A box without all of a move's keys does not have the move."""
+
+
+def joint_moves(kind: str) -> list[JointMove]:
+    """The :data:`JOINT_MOVES` whose keys are all in ``kind``'s box (the damped and contour
+    variants: the move needs the pressure feedback's gains)."""
+    keys = {p.key for p in BOXES[kind]}
+    return [m for m in JOINT_MOVES if all(key in keys for key, _ in m.weights)]
+
+
 def kind_of(name: str) -> str:
     """The controller kind of a tuned variant's name (``hybrid_damped``, ``hybrid_contour``
     -> ``hybrid``)."""
@@ -400,6 +442,8 @@ def search(
     log: list[dict[str, Any]] | None = None,
     batch: int = 0,
     evaluations: Callable[[list[dict[str, Any]]], float] | None = None,
+    moves: Sequence[tuple[str, np.ndarray]] = (),
+    names: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
     """The documented search (module doc) over [0, 1]^dim; returns every evaluation in order.
 
@@ -409,7 +453,9 @@ def search(
     (the caller keeps them when the objective raises); ``batch``: points per objective call
     (0: a phase's points at once); ``evaluations``: how many evaluations ``stop`` will allow,
     from the log once the starting point ran (:meth:`MachineBudget.evaluations`; None: ``budget``),
-    which sizes the Sobol phase (:func:`sobol_points`).
+    which sizes the Sobol phase (:func:`sobol_points`); ``moves``: named directions in the
+    unit cube (:meth:`JointMove.vector`) that each round of the refinement tries first, before
+    the coordinates; ``names``: the coordinates' names in the log's phases (default x0, x1...).
     """
     log = [] if log is None else log
 
@@ -428,23 +474,41 @@ def search(
     expected = budget if evaluations is None or not log else min(budget, evaluations(log))
     sobol = qmc.Sobol(d=dim, scramble=True, seed=seed).random(sobol_points(expected))
     run(list(sobol), "sobol")
+    names = list(names) or [f"x{k}" for k in range(dim)]
+    directions = [*moves, *((names[k], np.eye(dim)[k]) for k in range(dim))]
+
+    def best_point() -> tuple[np.ndarray, float]:
+        entry = min(log, key=lambda e: e["score"])
+        return np.array(entry["x"]), entry["score"]
+
+    def new(x: np.ndarray, best: np.ndarray) -> bool:
+        """Inside the box, moved, and not run before (a point already run costs no budget)."""
+        moved = not np.allclose(x, best, rtol=0.0, atol=1e-9)
+        return moved and not any(np.allclose(x, e["x"], rtol=0.0, atol=1e-9) for e in log)
+
     step = FIRST_STEP
     while len(log) < budget and not (stop is not None and stop(log)):
         before = min(e["score"] for e in log)
         if not math.isfinite(before):
             break  # nothing finished: nothing to refine around
-        for k in range(dim):
+        for name, d in directions:
             if len(log) >= budget:
                 break
-            best = np.array(min(log, key=lambda e: e["score"])["x"])
-            candidates = []
-            for sign in (1.0, -1.0):
-                x = best.copy()
-                x[k] = min(max(x[k] + sign * step, 0.0), 1.0)
-                seen = any(np.allclose(x, e["x"], rtol=0.0, atol=1e-9) for e in log)
-                if x[k] != best[k] and not seen:  # a point already run costs no budget
-                    candidates.append(x)
-            run(candidates, f"refine step {step:g}")
+            best, score = best_point()
+            steps = {sign: np.clip(best + sign * step * d, 0.0, 1.0) for sign in (1.0, -1.0)}
+            candidates = {sign: x for sign, x in steps.items() if new(x, best)}
+            run(list(candidates.values()), f"refine step {step:g} {name}")
+            # a pattern move: on in the direction that improved, while it improves
+            while len(log) < budget and not (stop is not None and stop(log)):
+                moved, now = best_point()
+                sign = next((s for s, x in candidates.items() if np.array_equal(x, moved)), None)
+                if now >= score or sign is None:
+                    break
+                x = np.clip(moved + sign * step * d, 0.0, 1.0)
+                if not new(x, moved):
+                    break
+                best, score, candidates = moved, now, {sign: x}
+                run([x], f"refine step {step:g} {name} on")
         if min(e["score"] for e in log) >= before:
             step /= 2  # a round without improvement: look closer
     return log
@@ -601,9 +665,12 @@ def _header(
     box = ", ".join(
         f"{p.key} [{p.low:g}, {p.high:g}]{' log' if p.log else ''}" for p in BOXES[kind]
     )
+    moves = "".join(
+        f", {m.name} ({' '.join(f'{k} x{w:.3g}' for k, w in m.weights)})" for m in joint_moves(kind)
+    )
     how = (
         f"{sobol} scrambled Sobol points (seed {seed}), then coordinate refinement "
-        f"(step {FIRST_STEP:g}, halving)"
+        f"(step {FIRST_STEP:g}, halving; pattern moves; joint moves first{moves or ': none'})"
         if sampler == "sobol"
         else f"Optuna TPE (multivariate, seed {seed}, {TPE_STARTUP} random points first)"
     )
@@ -696,9 +763,15 @@ def tune(
         run_search = SAMPLERS[sampler]
         sized = stop is not None and sampler == "sobol"  # (TPE has no phases to size)
         sizing = {"evaluations": stop.evaluations} if sized else {}
+        refining = (
+            {"moves": [(m.name, m.vector(params)) for m in joint_moves(kind)],
+             "names": [p.key for p in params]}
+            if sampler == "sobol" else {}
+        )  # fmt: skip
         run_search(
-            objective, len(params), budget, seed, base, stop=stop, log=log, batch=batch, **sizing
-        )
+            objective, len(params), budget, seed, base, stop=stop, log=log, batch=batch,
+            **sizing, **refining,
+        )  # fmt: skip
     except OperatorReleasedError as exc:
         stopped = f"operator: {exc}"  # released enable (armed_holding) or never gave it
         print(f"{kind}: stopped after {len(log)} evaluations ({exc}); saving", flush=True)
@@ -765,6 +838,9 @@ def tune(
         f"nominal network, {_hil_seeds(repeats)}",
         "objective_paths": list(OBJECTIVE_PATHS),
         "box": [vars(p) for p in params],
+        "joint_moves": [{"name": m.name, "weights": dict(m.weights)} for m in joint_moves(kind)]
+        if sampler == "sobol"
+        else [],
         "start": start,
         "model_sha256": model,
         "base": start_point,
