@@ -289,7 +289,9 @@ gain only with more damping. On the 39 t's tuning set pressure gain 0.1 -> 0.3 a
 pressure gain 0.6 with kp x 1.3 3.13 against 3.93 (alone 3.40 / 5.08). One step of 1/8 moves
 both joints' pressure gains x 1.78 (their box spans two decades) and their kp x 1.14 (a third
 of a step: their box spans 25 x), so the 39 t's pair is two steps (the pattern move takes
-the second at once). A box without all of a move's keys does not have the move."""
+the second at once; re-tuning the contour hybrid, it went three, to pressure gain 0.56 with kp
+x 1.50: docs/PRECISION.md, "The tuner's joint move"). A box without all of a move's keys does
+not have the move."""
 
 
 def joint_moves(kind: str) -> list[JointMove]:
@@ -482,7 +484,7 @@ def search(
         return np.array(entry["x"]), entry["score"]
 
     def new(x: np.ndarray, best: np.ndarray) -> bool:
-        """Inside the box, moved, and not run before (a point already run costs no budget)."""
+        """Moved, and not run before (a point already run costs no budget)."""
         moved = not np.allclose(x, best, rtol=0.0, atol=1e-9)
         return moved and not any(np.allclose(x, e["x"], rtol=0.0, atol=1e-9) for e in log)
 
@@ -507,7 +509,7 @@ def search(
                 x = np.clip(moved + sign * step * d, 0.0, 1.0)
                 if not new(x, moved):
                     break
-                best, score, candidates = moved, now, {sign: x}
+                score, candidates = now, {sign: x}
                 run([x], f"refine step {step:g} {name} on")
         if min(e["score"] for e in log) >= before:
             step /= 2  # a round without improvement: look closer
