@@ -56,15 +56,27 @@ def test_the_joint_move_comes_first_in_every_round_and_steps_on_while_it_improve
     assert after["phase"] == "refine step 0.125 a"
 
 
-def test_a_pattern_move_on_one_coordinate_stops_at_the_box_edge() -> None:
-    def slope(points: list[np.ndarray]) -> list[dict[str, float]]:
-        return [{"score": float(1.0 - x[0])} for x in points]  # better all the way to 1
+def slope(points: list[np.ndarray]) -> list[dict[str, float]]:
+    return [{"score": float(1.0 - x[0])} for x in points]  # better all the way to 1
 
-    log = tuning.search(slope, 1, 12, seed=0, base=np.array([0.0]))
+
+def test_a_pattern_move_on_one_coordinate_stops_at_the_box_edge() -> None:
+    log = tuning.search(slope, 1, 12, seed=0, base=np.array([0.0]), pattern="all")
     best = min(log, key=lambda e: e["score"])
     assert best["x"] == [1.0] and math.isclose(best["score"], 0.0)
     assert best["phase"] == "refine step 0.125 x0 on"  # stepped on, clipped to the box's edge
     assert [e["x"] for e in log].count([1.0]) == 1  # and never run again
+
+
+def test_by_default_only_a_joint_move_is_stepped_on() -> None:
+    """``pattern="joint"``: a parameter's step is not followed up; without joint moves the
+    refinement is the one-parameter search it was (one step per direction and round)."""
+    log = tuning.search(slope, 1, 12, seed=0, base=np.array([0.0]))
+    assert not any(e["phase"].endswith(" on") for e in log)
+    refined = [e for e in log if e["phase"].startswith("refine")]
+    assert [e["phase"] for e in refined[:2]] == ["refine step 0.125 x0"] * 2
+    # the round improved: the next one steps again from the new best, as a round of its own
+    assert refined[2]["phase"] == "refine step 0.125 x0" and refined[2]["x"] == [1.0]
 
 
 def test_only_the_boxes_with_the_pressure_feedback_have_the_damping_with_gain_move() -> None:
@@ -121,6 +133,8 @@ def test_a_tuning_records_its_joint_moves(tmp_path: Path, monkeypatch) -> None:
     phases = [e["phase"] for e in record["evaluations"]]
     first = phases.index(next(p for p in phases if p.startswith("refine")))
     assert phases[first] == "refine step 0.125 damping with gain"
+    assert record["pattern"] == "joint"
     text = (tmp_path / "hybrid_damped.yaml").read_text()
     assert "joint moves first, damping with gain (pressure_gain.boom x1" in text
+    assert "pattern moves along the joint moves" in text and "--pattern" not in text
     assert yaml.safe_load(text)["controller"]["kind"] == "hybrid"

@@ -13,9 +13,10 @@ Search (identical for every controller; only the parameter box differs, see :dat
 3. the rest of the budget: coordinate refinement around the best point in the unit cube: for
    each joint move of the box (:data:`JOINT_MOVES`: parameters that pay only together, moved
    at once), then each parameter in turn, try best +- step (clipped to the box; a point
-   already run is not run again), keep any improvement and, while it improves, step on in
-   the same direction (a pattern move); after a round without improvement the step halves
-   (0.125, 0.0625, ...).
+   already run is not run again), keep any improvement and, where a joint move improved,
+   step on in its direction while it improves (a pattern move; ``--pattern all``: along every
+   direction); after a round without improvement the step halves (0.125, 0.0625, ...). A box
+   without a joint move is searched as before joint moves existed.
 
 Objective (m): RMSE_path + RMSE_trajectory of eq 33 (:mod:`revnm_tools.evaluation`), the mean
 over the tuning set (:data:`OBJECTIVE_PATHS`: the paper's simulation circle, 2 laps, and
@@ -58,7 +59,8 @@ its ``tuning`` section records the machine's name and digest and, for the hybrid
 sha256) and ``<controller>.json`` (every evaluation). ``revnm_tools.evaluation`` reads these.
 
 Usage: tools/tune_gains.py pd [--budget 60] [--budget-minutes M] [--sampler sobol|tpe]
-[--seed 0] [--start shipped|tuned] [--jobs 1] [--out-dir DIR] [--cab HOST:PORT ...]
+[--pattern joint|all] [--seed 0] [--start shipped|tuned] [--jobs 1] [--out-dir DIR]
+[--cab HOST:PORT ...]
 """
 
 from __future__ import annotations
@@ -120,6 +122,14 @@ MAX_SOBOL_POINTS = 32
 """The Sobol phase's size for budgets of 128 evaluations or more."""
 FIRST_STEP = 0.125
 """Initial coordinate step, in unit-cube coordinates (1/8 of each parameter's range)."""
+PATTERNS = ("joint", "all")
+"""``--pattern``: the directions a pattern move steps on along, the joint moves (default) or
+every direction. On the 22 t through the wire (30 machine minutes, docs/PRECISION.md, "The
+tuner's joint move") pattern moves along every parameter without a joint move cost (the
+damped hybrid 4.05 cm against 3.59 for the search without them: each step on is an evaluation
+the next parameter does not get), and with the joint move the two were level (3.11 / 3.01
+against 3.25 / 2.84 for the damped and contour hybrid); the shipped 39 t contour hybrid was
+tuned with ``all``."""
 
 
 @dataclass(frozen=True)
@@ -446,6 +456,7 @@ def search(
     evaluations: Callable[[list[dict[str, Any]]], float] | None = None,
     moves: Sequence[tuple[str, np.ndarray]] = (),
     names: Sequence[str] = (),
+    pattern: str = "joint",
 ) -> list[dict[str, Any]]:
     """The documented search (module doc) over [0, 1]^dim; returns every evaluation in order.
 
@@ -457,7 +468,8 @@ def search(
     from the log once the starting point ran (:meth:`MachineBudget.evaluations`; None: ``budget``),
     which sizes the Sobol phase (:func:`sobol_points`); ``moves``: named directions in the
     unit cube (:meth:`JointMove.vector`) that each round of the refinement tries first, before
-    the coordinates; ``names``: the coordinates' names in the log's phases (default x0, x1...).
+    the coordinates; ``names``: the coordinates' names in the log's phases (default x0, x1...);
+    ``pattern``: step on along the joint moves only (``joint``) or every direction (``all``).
     """
     log = [] if log is None else log
 
@@ -478,6 +490,10 @@ def search(
     run(list(sobol), "sobol")
     names = list(names) or [f"x{k}" for k in range(dim)]
     directions = [*moves, *((names[k], np.eye(dim)[k]) for k in range(dim))]
+    stepping_on = {name for name, _ in (directions if pattern == "all" else moves)}
+
+    def spent() -> bool:
+        return len(log) >= budget or (stop is not None and stop(log))
 
     def best_point() -> tuple[np.ndarray, float]:
         entry = min(log, key=lambda e: e["score"])
@@ -501,7 +517,7 @@ def search(
             candidates = {sign: x for sign, x in steps.items() if new(x, best)}
             run(list(candidates.values()), f"refine step {step:g} {name}")
             # a pattern move: on in the direction that improved, while it improves
-            while len(log) < budget and not (stop is not None and stop(log)):
+            while name in stepping_on and not spent():
                 moved, now = best_point()
                 sign = next((s for s, x in candidates.items() if np.array_equal(x, moved)), None)
                 if now >= score or sign is None:
@@ -663,6 +679,7 @@ def _header(
     budget_minutes: float | None = None,
     machine_s: float = 0.0,
     sobol: int = 0,
+    pattern: str = "joint",
 ) -> str:
     box = ", ".join(
         f"{p.key} [{p.low:g}, {p.high:g}]{' log' if p.log else ''}" for p in BOXES[kind]
@@ -672,7 +689,8 @@ def _header(
     )
     how = (
         f"{sobol} scrambled Sobol points (seed {seed}), then coordinate refinement "
-        f"(step {FIRST_STEP:g}, halving; pattern moves; joint moves first{moves or ': none'})"
+        f"(step {FIRST_STEP:g}, halving; joint moves first{moves or ': none'}; pattern moves "
+        f"along {'every direction' if pattern == 'all' else 'the joint moves'})"
         if sampler == "sobol"
         else f"Optuna TPE (multivariate, seed {seed}, {TPE_STARTUP} random points first)"
     )
@@ -686,6 +704,7 @@ def _header(
         f"--budget {budget} --seed {seed}"
         f"{f' --budget-minutes {budget_minutes:g}' if budget_minutes is not None else ''}"
         f"{f' --sampler {sampler}' if sampler != 'sobol' else ''}"
+        f"{f' --pattern {pattern}' if sampler == 'sobol' and pattern != 'joint' else ''}"
         f"{f' --repeats {repeats}' if repeats > 1 else ''}"
         f"{' --start tuned' if start == 'tuned' else ''}).\n"
         f"# Search: the starting point ({start}), {how}; the same for every controller.\n"
@@ -735,6 +754,7 @@ def tune(
     budget_minutes: float | None = None,
     cab: CabTarget | None = None,
     ctx: MachineContext | None = None,
+    pattern: str = "joint",
 ) -> dict[str, Any]:
     """Tune ``kind`` from ``start`` (:func:`starting_point`) with ``sampler``
     (:data:`SAMPLERS`); writes ``<out_dir>/<kind>.yaml`` and ``.json``; returns the best entry.
@@ -767,7 +787,7 @@ def tune(
         sizing = {"evaluations": stop.evaluations} if sized else {}
         refining = (
             {"moves": [(m.name, m.vector(params)) for m in joint_moves(kind)],
-             "names": [p.key for p in params]}
+             "names": [p.key for p in params], "pattern": pattern}
             if sampler == "sobol" else {}
         )  # fmt: skip
         run_search(
@@ -808,7 +828,7 @@ def tune(
             "machine_minutes": round(machine_s / 60.0, 2),
             "stopped": stopped,
             "sampler": sampler,
-            **({"sobol_points": sobol} if sampler == "sobol" else {}),
+            **({"sobol_points": sobol, "pattern": pattern} if sampler == "sobol" else {}),
             "seed": seed,
             "repeats": repeats,
             "start": start,
@@ -819,7 +839,8 @@ def tune(
         },
     }
     text = _header(
-        kind, budget, seed, best, wall, repeats, start, sampler, budget_minutes, machine_s, sobol
+        kind, budget, seed, best, wall, repeats, start, sampler, budget_minutes, machine_s, sobol,
+        pattern,
     ) + yaml.safe_dump(body, sort_keys=False)
     (out_dir / f"{kind}.yaml").write_text(text)
     record = {
@@ -831,6 +852,7 @@ def tune(
         "machine_s": round(machine_s, 1),
         "stopped": stopped,
         "sampler": sampler,
+        "pattern": pattern if sampler == "sobol" else None,
         "machine": machine,
         "cab": cab.cab if cab else None,
         "paths": {k: paths_for(ctx, workspace=cab is not None)[k] for k in OBJECTIVE_PATHS},
@@ -894,6 +916,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="machine minutes each (the runs' telemetry time)")  # fmt: skip
     parser.add_argument("--sampler", choices=list(SAMPLERS), default="sobol",
                         help="sobol: Sobol + coordinate search; tpe: Optuna's TPE")  # fmt: skip
+    parser.add_argument("--pattern", choices=PATTERNS, default="joint",
+                        help="sobol: step on along the joint moves (default) or every "
+                        "direction while it improves")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="sampler seed")
     parser.add_argument("--jobs", type=int, default=1, help="sessions at once (2 cores: 1-2)")
     parser.add_argument(
@@ -933,7 +958,7 @@ def main(argv: list[str] | None = None) -> int:
             best = tune(kind, budget=budget, seed=args.seed, jobs=args.jobs, repeats=args.repeats,
                         out_dir=out_dir, work=work, daemon=daemon, start=args.start,
                         sampler=args.sampler, budget_minutes=args.budget_minutes, cab=cab,
-                        ctx=ctx)  # fmt: skip
+                        ctx=ctx, pattern=args.pattern)  # fmt: skip
         except (RuntimeError, BenchError) as exc:  # nothing reached done, or the bench broke
             print(f"{kind}: {exc}", file=sys.stderr)
             return 1
