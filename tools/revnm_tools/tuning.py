@@ -505,12 +505,12 @@ def search(
         return moved and not any(np.allclose(x, e["x"], rtol=0.0, atol=1e-9) for e in log)
 
     step = FIRST_STEP
-    while len(log) < budget and not (stop is not None and stop(log)):
+    while not spent():
         before = min(e["score"] for e in log)
         if not math.isfinite(before):
             break  # nothing finished: nothing to refine around
         for name, d in directions:
-            if len(log) >= budget:
+            if spent():
                 break
             best, score = best_point()
             steps = {sign: np.clip(best + sign * step * d, 0.0, 1.0) for sign in (1.0, -1.0)}
@@ -772,6 +772,7 @@ def tune(
     start_point = starting_point(kind, start, out_dir)
     base = unit_point(params, start_point)
     stop = MachineBudget(budget_minutes) if budget_minutes is not None else None
+    moves = joint_moves(kind) if sampler == "sobol" else []  # (TPE has no refinement)
     log: list[dict[str, Any]] = []
     stopped = "budget"
     loop = asyncio.new_event_loop()
@@ -786,7 +787,7 @@ def tune(
         sized = stop is not None and sampler == "sobol"  # (TPE has no phases to size)
         sizing = {"evaluations": stop.evaluations} if sized else {}
         refining = (
-            {"moves": [(m.name, m.vector(params)) for m in joint_moves(kind)],
+            {"moves": [(m.name, m.vector(params)) for m in moves],
              "names": [p.key for p in params], "pattern": pattern}
             if sampler == "sobol" else {}
         )  # fmt: skip
@@ -862,9 +863,7 @@ def tune(
         f"nominal network, {_hil_seeds(repeats)}",
         "objective_paths": list(OBJECTIVE_PATHS),
         "box": [vars(p) for p in params],
-        "joint_moves": [{"name": m.name, "weights": dict(m.weights)} for m in joint_moves(kind)]
-        if sampler == "sobol"
-        else [],
+        "joint_moves": [{"name": m.name, "weights": dict(m.weights)} for m in moves],
         "start": start,
         "model_sha256": model,
         "base": start_point,
