@@ -423,13 +423,20 @@ async def test_a_stuck_valve_freezes_that_joint(tmp_path: Path) -> None:
 async def test_a_pump_failure_stops_motion(tmp_path: Path) -> None:
     scenario = scenario_file(tmp_path, "{target: pump, type: off, start: 2.5}")
     rows = await run_lockstep(tmp_path, scenario)
-    before = rows[(rows["sim_time"] >= 1.5) & (rows["sim_time"] < 2.5)]
+    # Judged from the record, not from when driving should have begun: on a loaded machine the
+    # link may arm late (once it armed 0.5 s late and half the usual second of motion was left).
+    driving_from = rows["sim_time"][np.argmax(rows["cab_mode"] == 2)]
+    timeouts = int(rows["lockstep_timeouts"][-1])
+    assert 0.0 < driving_from <= 2.0, (driving_from, timeouts)  # half a second of driving at least
+    before = rows[(rows["sim_time"] >= driving_from + 0.2) & (rows["sim_time"] < 2.5)]
     after = rows[rows["sim_time"] >= 2.8]
     assert np.all(after["pump_failed"] == 1)
     for joint in JOINTS:
-        moved = np.ptp(before[f"true_q_{joint}"])
-        assert moved > 0.05
-        assert np.ptp(after[f"true_q_{joint}"]) < 0.2 * moved
+        q = before[f"true_q_{joint}"]
+        speed = np.ptp(q) / (before["sim_time"][-1] - before["sim_time"][0])  # rad/s, driven
+        assert speed > 0.05, (joint, speed, driving_from, timeouts)
+        # after the failure the joint moves less in 1.7 s than it did in 0.2 s of driving
+        assert np.ptp(after[f"true_q_{joint}"]) < 0.2 * speed, (joint, speed, timeouts)
 
 
 async def run_lockstep(tmp_path: Path, scenario: str) -> np.ndarray:
