@@ -47,9 +47,12 @@ zones, ``max_lead`` so that the controller's kp reaches the measured breakaway, 
 from the measured start delays and the slew rate), and the dead zone "commanded" is judged
 against is the compensator's, else the measured one.
 
-Out of scope: an optional pump pre-stroke (briefly commanding flow before the motion so the
-swashplate is up when it starts) is not implemented: the cab protocol has no pump command and
-the emulator's pump follows the spools only.
+Out of scope: a pump pre-stroke (the swashplate up before the motion starts) is not
+implemented. The cab protocol has no pump command, and negative flow control strokes the pump
+up only once flow leaves the centre bypass: a spool held inside its dead zone before a start
+throttles the bypass and raises the supply pressure but diverts no flow, so the pump stays at
+its minimum displacement (a prototype changed nothing: docs/PRECISION.md, "Starts from rest
+and the supply"), and flow before the motion is motion before the reference.
 
 Real-time path: :meth:`StartLogic.update` (small numpy arithmetic only).
 """
