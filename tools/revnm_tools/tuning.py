@@ -582,6 +582,27 @@ def _run_entry(r: RunResult) -> dict[str, Any]:
             "path": r.metrics.get("path"), "trajectory": r.metrics.get("trajectory")}  # fmt: skip
 
 
+BAND = "1-3 Hz"
+"""The band of the path error that ``band_weight`` weighs (:data:`revnm_tools.metrics.BANDS`:
+where the boom and arm ring, issue 14)."""
+
+
+def band_rms(metrics: Mapping[str, Any]) -> float:
+    """m: the RMS of a run's signed path error in :data:`BAND` (the root of its power, cm^2)."""
+    return math.sqrt(metrics["path_power_cm2"][BAND]) / 100.0
+
+
+def score_of(path: float, trajectory: float, band: float, band_weight: float = 0.0) -> float:
+    """The objective of one evaluation, m: mean RMSE_path + mean RMSE_trajectory (eq 33) plus
+    ``band_weight`` x the mean RMS of the path error in :data:`BAND` (0, the default: the
+    paper's two figures alone, whatever the band). The band is already inside RMSE_path; a
+    weight > 0 counts it again, so that the search prefers a quieter loop at equal RMS. A band
+    that could not be measured (NaN: a series too short) scores inf under a weight."""
+    if not band_weight:
+        return path + trajectory
+    return path + trajectory + band_weight * band if math.isfinite(band) else math.inf
+
+
 def make_objective(
     kind: str,
     params: Sequence[Param],
@@ -593,9 +614,11 @@ def make_objective(
     *,
     cab: CabTarget | None = None,
     ctx: MachineContext | None = None,
+    band_weight: float = 0.0,
 ) -> Objective:
-    """Closed-loop objective (m): the mean over :data:`OBJECTIVE_PATHS` of RMSE_path +
-    RMSE_trajectory; inf when any of the runs fails. ``repeats`` > 1 runs every path with HIL
+    """Closed-loop objective (m): :func:`score_of` the means over :data:`OBJECTIVE_PATHS` of
+    RMSE_path, RMSE_trajectory and the path error's :data:`BAND` RMS (weighed by
+    ``band_weight``); inf when any of the runs fails. ``repeats`` > 1 runs every path with HIL
     seeds 0 .. repeats-1 and averages (robust against a limit cycle that starts in one run
     and not in another; the bench only). With ``cab``: the runs go to that cab, on the paths
     placed in ``ctx``'s workspace (:func:`revnm_tools.evaluation.workspace_paths`); an
@@ -635,7 +658,10 @@ def make_objective(
                 k: float(np.mean([r.metrics[k] for r in runs.values()])) if ok else None
                 for k in ("path", "trajectory")
             }
-            score = mean["path"] + mean["trajectory"] if ok else math.inf
+            band = float(np.mean([band_rms(r.metrics) for r in runs.values()])) if ok else None
+            score = (
+                score_of(mean["path"], mean["trajectory"], band, band_weight) if ok else math.inf
+            )
             error = next((f"{r.path}: {r.error}" for r in runs.values() if not r.ok), None)
             text = (f"path {mean['path'] * 100:5.2f} traj {mean['trajectory'] * 100:5.2f} cm"
                     if ok else (error or "")[:110])  # fmt: skip
@@ -649,6 +675,7 @@ def make_objective(
                 "score": score,
                 "path": mean["path"],
                 "trajectory": mean["trajectory"],
+                "band": band,
                 "per_path": {k: _run_entry(r) for k, r in runs.items()},
                 "error": error,
                 "wall_s": round(wall, 2),
@@ -680,6 +707,7 @@ def _header(
     machine_s: float = 0.0,
     sobol: int = 0,
     pattern: str = "joint",
+    band_weight: float = 0.0,
 ) -> str:
     box = ", ".join(
         f"{p.key} [{p.low:g}, {p.high:g}]{' log' if p.log else ''}" for p in BOXES[kind]
@@ -706,16 +734,23 @@ def _header(
         f"{f' --sampler {sampler}' if sampler != 'sobol' else ''}"
         f"{f' --pattern {pattern}' if sampler == 'sobol' and pattern != 'joint' else ''}"
         f"{f' --repeats {repeats}' if repeats > 1 else ''}"
+        f"{f' --band-weight {band_weight:g}' if band_weight else ''}"
         f"{' --start tuned' if start == 'tuned' else ''}).\n"
         f"# Search: the starting point ({start}), {how}; the same for every controller.\n"
         f"# Budget: {limit}. Box: {box}.\n"
-        "# Objective: RMSE_path + RMSE_trajectory (eq 33, m), mean over the paths "
+        f"# Objective: {_objective_text(band_weight)}, mean over the paths "
         f"{', '.join(OBJECTIVE_PATHS)}; lockstep, nominal network, {_hil_seeds(repeats)}; "
         "a run not reaching done counts +inf (tick overruns rerun, at most twice).\n"
         f"# Best: evaluation {best['n']}, mean path {best['path'] * 100:.2f} cm, mean trajectory "
         f"{best['trajectory'] * 100:.2f} cm. Date: {dt.date.today().isoformat()}; wall time "
         f"{wall / 60:.1f} min. Log: {kind}.json\n"
     )
+
+
+def _objective_text(band_weight: float) -> str:
+    """The objective's sum in words (:func:`score_of`)."""
+    band = f" + {band_weight:g} x the path error's {BAND} RMS" if band_weight else ""
+    return f"RMSE_path + RMSE_trajectory (eq 33, m){band}"
 
 
 def _hil_seeds(repeats: int) -> str:
@@ -755,12 +790,14 @@ def tune(
     cab: CabTarget | None = None,
     ctx: MachineContext | None = None,
     pattern: str = "joint",
+    band_weight: float = 0.0,
 ) -> dict[str, Any]:
     """Tune ``kind`` from ``start`` (:func:`starting_point`) with ``sampler``
     (:data:`SAMPLERS`); writes ``<out_dir>/<kind>.yaml`` and ``.json``; returns the best entry.
 
     ``budget``: evaluations at most; ``budget_minutes``: machine minutes at most (the runs'
-    telemetry time: :class:`MachineBudget`). With ``cab`` the runs go to that cab
+    telemetry time: :class:`MachineBudget`); ``band_weight``: the objective's weight on the
+    path error's 1-3 Hz RMS (:func:`score_of`). With ``cab`` the runs go to that cab
     (:func:`make_objective`); an operator release ends the search cleanly: what it found is
     written (``stopped`` in the result says why it ended).
     """
@@ -778,8 +815,9 @@ def tune(
     loop = asyncio.new_event_loop()
     try:
         objective = make_objective(
-            kind, params, work, jobs, daemon, loop, repeats, cab=cab, ctx=ctx
-        )
+            kind, params, work, jobs, daemon, loop, repeats, cab=cab, ctx=ctx,
+            band_weight=band_weight,
+        )  # fmt: skip
         # a machine-time budget or a cab: one evaluation at a time (checked before each);
         # else a phase at once (Sobol) or ``jobs`` points per TPE ask
         batch = 1 if stop is not None or cab is not None else (jobs if sampler == "tpe" else 0)
@@ -814,6 +852,9 @@ def tune(
         else None
     )
     machine = {"name": ctx.machine.name, "digest": ctx.machine.digest}
+    band_fields = (
+        {"band_weight": band_weight, "band_m": round(best["band"], 5)} if band_weight else {}
+    )
     body = {
         "name": kind,
         "controller": best["controller"],
@@ -822,6 +863,7 @@ def tune(
             "objective_m": round(best["score"], 5),
             "path_m": round(best["path"], 5),
             "trajectory_m": round(best["trajectory"], 5),
+            **band_fields,
             "evaluation": best["n"],
             "budget": budget,
             **({"budget_minutes": budget_minutes} if budget_minutes is not None else {}),
@@ -841,8 +883,8 @@ def tune(
     }
     text = _header(
         kind, budget, seed, best, wall, repeats, start, sampler, budget_minutes, machine_s, sobol,
-        pattern,
-    ) + yaml.safe_dump(body, sort_keys=False)
+        pattern, band_weight,
+    ) + yaml.safe_dump(body, sort_keys=False)  # fmt: skip
     (out_dir / f"{kind}.yaml").write_text(text)
     record = {
         "kind": kind,
@@ -859,8 +901,9 @@ def tune(
         "paths": {k: paths_for(ctx, workspace=cab is not None)[k] for k in OBJECTIVE_PATHS},
         "seed": seed,
         "repeats": repeats,
-        "objective": "mean over objective_paths of RMSE_path + RMSE_trajectory, m; lockstep, "
-        f"nominal network, {_hil_seeds(repeats)}",
+        "objective": f"{_objective_text(band_weight)}, the means over objective_paths; "
+        f"lockstep, nominal network, {_hil_seeds(repeats)}",
+        "band_weight": band_weight,
         "objective_paths": list(OBJECTIVE_PATHS),
         "box": [vars(p) for p in params],
         "joint_moves": [{"name": m.name, "weights": dict(m.weights)} for m in moves],
@@ -918,6 +961,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--pattern", choices=PATTERNS, default="joint",
                         help="sobol: step on along the joint moves (default) or every "
                         "direction while it improves")  # fmt: skip
+    parser.add_argument("--band-weight", type=float, default=0.0,
+                        help="the objective's weight on the path error's 1-3 Hz RMS, added to "
+                        "RMSE_path + RMSE_trajectory (default 0: those alone)")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="sampler seed")
     parser.add_argument("--jobs", type=int, default=1, help="sessions at once (2 cores: 1-2)")
     parser.add_argument(
@@ -945,6 +991,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--cab needs --out-dir: the shipped tuned files are the 39 t bench's")
     if args.budget_minutes is not None and args.budget_minutes <= 0:
         parser.error("--budget-minutes must be > 0")
+    if not (math.isfinite(args.band_weight) and args.band_weight >= 0.0):
+        parser.error(f"--band-weight must be a number >= 0, got {args.band_weight}")
     out_dir = args.out_dir or TUNED_DIR
     budget = args.budget or (10**6 if args.budget_minutes is not None else 60)
     daemon = yaml.safe_load(args.daemon) or {}
@@ -957,7 +1005,8 @@ def main(argv: list[str] | None = None) -> int:
             best = tune(kind, budget=budget, seed=args.seed, jobs=args.jobs, repeats=args.repeats,
                         out_dir=out_dir, work=work, daemon=daemon, start=args.start,
                         sampler=args.sampler, budget_minutes=args.budget_minutes, cab=cab,
-                        ctx=ctx, pattern=args.pattern)  # fmt: skip
+                        ctx=ctx, pattern=args.pattern,
+                        band_weight=args.band_weight)  # fmt: skip
         except (RuntimeError, BenchError) as exc:  # nothing reached done, or the bench broke
             print(f"{kind}: {exc}", file=sys.stderr)
             return 1
