@@ -21,12 +21,14 @@ Search (identical for every controller; only the parameter box differs, see :dat
 Objective (m): RMSE_path + RMSE_trajectory of eq 33 (:mod:`revnm_tools.evaluation`), the mean
 over the tuning set (:data:`OBJECTIVE_PATHS`: the paper's simulation circle, 2 laps, and
 experiment circle, 1 lap, a fast lift stroke and a slow S curve), lockstep pacing, nominal
-network, HIL seed 0. A run that does not reach ``done`` (trip, fault, timeout, crash) or cannot
-be evaluated scores +inf; a daemon or HIL that does not start stops the tuning
-(:class:`BenchError`): that is the bench's fault (or a box outside what the configuration
-accepts), never the controller's; a run ended by a tick overrun (the shared computer's
-scheduler) is rerun, at most twice (:func:`revnm_tools.evaluation.run_one`), and still counts as
-one evaluation.
+network, HIL seed 0; ``--band-weight W`` adds W x the mean RMS of the path error's 1-3 Hz band
+(:func:`score_of`; from the shipped contour hybrid, W = 2 found no point of a lower score in
+60 evaluations: docs/PRECISION.md, "Starts from rest and the supply"). A run that does not
+reach ``done`` (trip, fault, timeout, crash) or cannot be evaluated scores +inf; a daemon or
+HIL that does not start stops the tuning (:class:`BenchError`): that is the bench's fault (or a
+box outside what the configuration accepts), never the controller's; a run ended by a tick
+overrun (the shared computer's scheduler) is rerun, at most twice
+(:func:`revnm_tools.evaluation.run_one`), and still counts as one evaluation.
 
 ``--sampler tpe`` replaces steps 2-3 by Optuna's TPE (multivariate, seeded, ask-and-tell;
 the starting point first, :data:`TPE_STARTUP` points before it models): the same box, budget
@@ -59,8 +61,8 @@ its ``tuning`` section records the machine's name and digest and, for the hybrid
 sha256) and ``<controller>.json`` (every evaluation). ``revnm_tools.evaluation`` reads these.
 
 Usage: tools/tune_gains.py pd [--budget 60] [--budget-minutes M] [--sampler sobol|tpe]
-[--pattern joint|all] [--seed 0] [--start shipped|tuned] [--jobs 1] [--out-dir DIR]
-[--cab HOST:PORT ...]
+[--pattern joint|all] [--band-weight 0] [--seed 0] [--start shipped|tuned] [--jobs 1]
+[--out-dir DIR] [--cab HOST:PORT ...]
 """
 
 from __future__ import annotations
