@@ -21,7 +21,8 @@ the measured supply pressure's 1-3 Hz band, bar (the open-centre bypass and the 
 negative flow control swinging with the spools: what the joints' flow rides on).
 
 Issue 14's study (docs/PRECISION.md) reads the three parts' sizes from this to choose what
-to build next. Offline; reads the machine description, never the plant.
+to build next. Offline; reads the description of the machine the report names (a cab's too),
+never its plant.
 
 Usage: .venv/bin/python tools/analyse_path_error.py out/evaluation/report.json
        [--controllers hybrid hybrid_damped ...]
@@ -40,6 +41,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from revnm.control.trajectory import ApproachLimits
+from revnm.machine import DEFAULT_MACHINE
 from revnm_tools import evaluation
 from revnm_tools.closed_loop import read_telemetry
 from revnm_tools.metrics import band_powers, polyline_projection
@@ -60,6 +62,20 @@ class Parts(NamedTuple):
     trajectory: float
     trajectory_first_s: float
     supply_1_3_hz: float
+
+
+def context_of(report: dict) -> evaluation.MachineContext:
+    """The machine the report's runs were made on (a cab's runs: its description and
+    commissioning file as the report names them; a file no longer there: the shipped
+    description of that name, without commissioning), never its ``plant``."""
+    machine = report.get("machine") or {}
+    source, name = machine.get("source"), machine.get("name")
+    if not source or not Path(source).is_file():
+        source = name or DEFAULT_MACHINE
+    commissioning = report.get("commissioning")
+    if commissioning and not Path(commissioning).is_file():
+        commissioning = None
+    return evaluation.MachineContext.load(source, commissioning)
 
 
 def run_folder(report_file: Path, run: dict) -> Path:
@@ -114,7 +130,7 @@ def table(report_file: Path, controllers: Sequence[str] | None = None) -> str:
     one) of the report in `report_file`: per path and controller the mean of :func:`parts`
     over the seeds."""
     report = json.loads(report_file.read_text())
-    ctx = evaluation.default_context()
+    ctx = context_of(report)
     values: dict[tuple[str, str], list[Parts]] = {}
     for run in report["runs"]:
         if run["faults"] not in CLEAN or not run["ok"]:

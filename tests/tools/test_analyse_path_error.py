@@ -78,3 +78,13 @@ def test_the_table_has_one_row_per_path_and_controller(
     with pytest.raises(SystemExit) as exit_:
         tool.main([str(moved / "report.json")])
     assert exit_.value.code == 2 and "report.json" in capsys.readouterr().err
+
+
+def test_the_machine_is_the_reports(tmp_path: Path) -> None:
+    """A cab's runs are read with the description the report names (the 22 t's kinematics
+    for a 22 t run), the shipped one of that name when the file is gone, and the bench's 39 t
+    for a report that names none."""
+    named = {"machine": {"name": "excavator-22t", "source": str(tmp_path / "gone.yaml")}}
+    assert tool.context_of(named).machine.name == "excavator-22t"
+    assert tool.context_of({}).machine.name == ev.default_context().machine.name
+    assert tool.context_of({"commissioning": str(tmp_path / "gone.yaml")}).commissioning is None
