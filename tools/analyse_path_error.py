@@ -91,18 +91,12 @@ def parts(report: dict, run: dict, ctx: evaluation.MachineContext, folder: Path)
     tel = read_telemetry(folder / "telemetry-0.csv")
     path = evaluation.reference_path(task)
     approach = ApproachLimits.default(len(ctx.joints))
-    _, on_task, _ = evaluation.task_time(tel, task, approach, path, ctx)
-    rows = np.flatnonzero(on_task)
-
-    def joints(prefix: str) -> np.ndarray:
-        return np.stack([np.asarray(tel[f"{prefix}{j}"], float)[rows] for j in ctx.joints], -1)
-
-    q = joints("q")
-    start, _ = evaluation.counting_start(q, joints("q_ref"), ctx)
-    if start is None:
-        raise ValueError(f"{folder}: no joint moved")
-    counted = rows[start:]  # eq 33's rows (evaluation.evaluate_telemetry)
-    p = ctx.kin.tip_position(q[start:])
+    try:
+        _, counted, _, _ = evaluation.counted_rows(tel, task, approach, ctx, path)
+    except ValueError as error:
+        raise ValueError(f"{folder}: {error}") from None
+    q = np.stack([np.asarray(tel[f"q{j}"], float)[counted] for j in ctx.joints], -1)
+    p = ctx.kin.tip_position(q)
     cross, _ = polyline_projection(p, path)
     cross = 100.0 * cross  # m -> cm
     p_ref = np.stack([tel["p_refx"][counted], tel["p_refy"][counted]], -1).astype(float)

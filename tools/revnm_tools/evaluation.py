@@ -577,6 +577,38 @@ def task_time(
     return s, on_task, len(stints) - 1
 
 
+def counted_rows(
+    tel: np.ndarray,
+    task: Trajectory,
+    approach: ApproachLimits,
+    ctx: MachineContext,
+    path: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(task rows, counted rows, task time s, holds): the indices of the telemetry rows on the
+    task and of those eq 33 counts (from the first row a joint the reference moves has moved:
+    :func:`counting_start`), with :func:`task_time`'s task time per row and holds. ValueError
+    when no row follows the task, no such joint moved, or fewer than :func:`min_rows` rows are
+    left."""
+    s, on_task, holds = task_time(tel, task, approach, path, ctx)
+    if not on_task.any():
+        raise ValueError("no telemetry row follows the task")
+    rows = np.flatnonzero(on_task)
+    q = _joint(tel, "q", ctx.joints)[rows]
+    start, moving = counting_start(q, _joint(tel, "q_ref", ctx.joints)[rows], ctx)
+    if start is None:
+        raise ValueError(
+            f"no joint the reference moves ({', '.join(moving) or 'none'}) moved during the task"
+        )
+    counted = rows[start:]
+    need = min_rows(task, ctx)
+    if len(counted) < need:
+        raise ValueError(
+            f"only {len(counted)} rows after the first joint started (needs {need}): nothing "
+            "to evaluate"
+        )
+    return rows, counted, s, holds
+
+
 def evaluate_telemetry(
     tel: np.ndarray,
     task: Trajectory,
@@ -596,23 +628,8 @@ def evaluate_telemetry(
     joint_names = ctx.joints
     approach = approach or ApproachLimits.default(len(joint_names))
     path = reference_path(task)
-    s, on_task, holds = task_time(tel, task, approach, path, ctx)
-    if not on_task.any():
-        raise ValueError("no telemetry row follows the task")
-    rows = np.flatnonzero(on_task)
+    rows, counted, s, holds = counted_rows(tel, task, approach, ctx, path)
     q = _joint(tel, "q", joint_names)
-    start, moving = counting_start(q[rows], _joint(tel, "q_ref", joint_names)[rows], ctx)
-    if start is None:
-        raise ValueError(
-            f"no joint the reference moves ({', '.join(moving) or 'none'}) moved during the task"
-        )
-    counted = rows[start:]
-    need = min_rows(task, ctx)
-    if len(counted) < need:
-        raise ValueError(
-            f"only {len(counted)} rows after the first joint started (needs {need}): nothing "
-            "to evaluate"
-        )
     p = ctx.kin.tip_position(q[counted])
     p_ref = np.stack([tel["p_refx"][counted], tel["p_refy"][counted]], -1).astype(float)
     t = np.asarray(tel["t"], float)

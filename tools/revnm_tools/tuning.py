@@ -22,7 +22,7 @@ Objective (m): RMSE_path + RMSE_trajectory of eq 33 (:mod:`revnm_tools.evaluatio
 over the tuning set (:data:`OBJECTIVE_PATHS`: the paper's simulation circle, 2 laps, and
 experiment circle, 1 lap, a fast lift stroke and a slow S curve), lockstep pacing, nominal
 network, HIL seed 0; ``--band-weight W`` adds W x the mean RMS of the path error's 1-3 Hz band
-(:func:`score_of`; from the shipped contour hybrid, W = 2 found no point of a lower score in
+(:func:`score_of`; from the 1.93 cm contour hybrid, W = 2 found no point of a lower score in
 60 evaluations: docs/PRECISION.md, "Starts from rest and the supply"). A run that does not
 reach ``done`` (trip, fault, timeout, crash) or cannot be evaluated scores +inf; a daemon or
 HIL that does not start stops the tuning (:class:`BenchError`): that is the bench's fault (or a
@@ -130,8 +130,9 @@ every direction. On the 22 t through the wire (30 machine minutes, docs/PRECISIO
 tuner's joint move") pattern moves along every parameter without a joint move cost (the
 damped hybrid 4.05 cm against 3.59 for the search without them: each step on is an evaluation
 the next parameter does not get), and with the joint move the two were level (3.11 / 3.01
-against 3.25 / 2.84 for the damped and contour hybrid); the shipped 39 t contour hybrid was
-tuned with ``all``."""
+against 3.25 / 2.84 for the damped and contour hybrid). On the 39 t contour hybrid, from the
+same start, the default reached 1.87 cm against 1.93 with ``all`` (docs/PRECISION.md, "The
+default search from the pre-grid start")."""
 
 
 @dataclass(frozen=True)
