@@ -703,9 +703,12 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--step-time", type=float, default=d.step_time, help="s a step lasts at most")
     r.add_argument("--step-start", type=float, default=d.step_start,
                    help="share of the stroke a step starts from")  # fmt: skip
-    r.add_argument("--tick-budget", type=float,
-                   help="s, the probe daemons' tick budget (default: the base config's; "
-                   "without --cab the sampling period: the lockstep HIL waits that long)")
+    r.add_argument(
+        "--tick-budget",
+        type=float,
+        help="s, the probe daemons' tick budget (default: the base config's; "
+        "without --cab the sampling period: the lockstep HIL waits that long)",
+    )
     r.add_argument("--arm-timeout", type=float, default=60.0,
                    help="wall s for the operator to give enable")  # fmt: skip
     r.add_argument("--quiet", action="store_true")

@@ -122,9 +122,7 @@ def plot_eta_histograms(results: dict[str, EtaResult], path: str) -> None:
 # --------------------------------------------------------------------------- eq 33
 
 
-def polyline_projection(
-    points: np.ndarray, polyline: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def polyline_projection(points: np.ndarray, polyline: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(signed distance m, arc length m) of each of ``points`` (n, 2) to and along the nearest
     point of ``polyline`` (m, 2), segments included. The distance is positive to the left of
     the polyline's direction (the z of segment x offset), so it keeps its sign along a path

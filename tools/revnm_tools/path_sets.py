@@ -72,6 +72,8 @@ class Shape:
     segments: int = 16
 
 
+# (the shapes as a table, one entry each: not reformatted)
+# fmt: off
 HELD_OUT: dict[str, Shape] = {
     "grading": Shape(
         "line", ((1.9, -0.63), (-1.6, -0.63)), duration=10.0,
@@ -138,6 +140,7 @@ TUNING_SHAPES: dict[str, Shape] = {
              "joints that start slowly and reverse",
     ),
 }
+# fmt: on
 """The tuning set's own strokes beside the paper's circles (placed like :data:`HELD_OUT`). Why:
 the circles alone never start a joint slowly from rest nor drive one near its rate limit, and
 gains tuned on them kept a fraction of the arm's dead-zone inverse and no integral action, which
