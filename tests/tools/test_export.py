@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -319,3 +320,71 @@ def test_parity_is_absolute_in_the_normalised_range_and_relative_beyond_it() -> 
     assert ex._scaled_error(np.array([0.5, 16.0 + 1.4e-5]), want) < ex.PARITY_TOLERANCE
     # the same absolute error on an output inside the normalised range: beyond it
     assert ex._scaled_error(np.array([0.5 + 1.4e-5, 16.0]), want) > ex.PARITY_TOLERANCE
+
+
+def _with_cancelling_unit(source: ex.ExportSource, joint: str, shift: float) -> ex.ExportSource:
+    """The same model, but the S network's output is a difference of large terms: one unit of
+    its second hidden layer shifted up by ``shift`` (it stays active: ReLU passes it) and the
+    output's bias shifted down by what that adds. Exact algebra, so the same function; in
+    float32 the output loses the shift's digits."""
+    model = copy.deepcopy(source.models[joint])
+    with torch.no_grad():
+        second, out = model.s[2], model.s[4]
+        unit = int(torch.argmax(out.weight[0].abs()))
+        second.bias[unit] += shift
+        out.bias[0] -= out.weight[0, unit] * shift
+    return dataclasses.replace(source, models={**source.models, joint: model})
+
+
+def test_float32_floor_is_the_models_own_rounding(source: ex.ExportSource) -> None:
+    floors = ex.float32_floor(source, samples=2000)
+    assert set(floors) == {"boom", "arm"}
+    assert all(0.0 < f < ex.PARITY_TOLERANCE for f in floors.values())  # a small model
+    assert ex.float32_floor(source, samples=2000) == floors  # the parity's own inputs
+    shifted = ex.float32_floor(_with_cancelling_unit(source, "arm", 3.0e4), samples=2000)
+    assert shifted["boom"] == floors["boom"]
+    assert shifted["arm"] > 10 * ex.PARITY_TOLERANCE
+
+
+def test_a_model_beyond_the_tolerance_by_its_own_float32_rounding_is_deployed(
+    tmp_path: Path, source: ex.ExportSource, machine: MachineDescription
+) -> None:
+    """A model trained longer than the shipped one (the shipped recipe at 133 epochs: arm
+    parity 1.4e-5) computes less exactly in float32 than the tolerance of 1e-5: torch itself
+    does. The export holds such a model to twice that floor and records both."""
+    rough = _with_cancelling_unit(source, "arm", 3.0e4)
+    path, errors = ex.export(machine, rough, tmp_path / "models", samples=2000)
+    assert errors["arm"] > ex.PARITY_TOLERANCE  # the tolerance alone would have refused it
+    meta = {p.key: json.loads(p.value) for p in onnx.load(path).metadata_props}
+    floors = meta[f"{fmt.META_PREFIX}parity_floor"]
+    assert errors["arm"] <= 2 * floors["arm"]
+    assert meta[f"{fmt.META_PREFIX}parity"] == pytest.approx(errors)
+
+
+def test_a_graph_that_computes_another_function_is_refused(
+    tmp_path: Path,
+    source: ex.ExportSource,
+    machine: MachineDescription,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """What parity is for: a graph whose T2 is off by 1e-3 (an export bug) is refused by
+    the CLI, which names the checkpoint and the joint and deploys nothing, also for a model
+    whose float32 floor is large."""
+    rough = _with_cancelling_unit(source, "arm", 3.0e3)
+    floor = ex.float32_floor(rough, samples=2000)["arm"]
+    assert floor > ex.PARITY_TOLERANCE
+    wrong = copy.deepcopy(rough.models["arm"])
+    with torch.no_grad():
+        wrong.t2[4].bias[0] += 1e-3  # T2 off by 1e-3, normalised units
+    graph_of = dataclasses.replace(rough, models={**rough.models, "arm": wrong})
+    real_build = ex.build_model
+    monkeypatch.setattr(ex, "build_model", lambda m, s: real_build(m, graph_of))
+    monkeypatch.setattr(ex, "load_checkpoint", lambda p: rough)
+    monkeypatch.setattr(ex, "checkpoint_machine", lambda s, given, where: machine)
+    out = tmp_path / "models"
+    ckpt = tmp_path / "ckpt.pt"
+    assert ex.main(["--checkpoint", str(ckpt), "--out", str(out), "--samples", "2000"]) == 2
+    err = capsys.readouterr().err
+    assert str(ckpt) in err and "arm" in err and "exceeds" in err and "nothing deployed" in err
+    assert not (out / f"{machine.name}.onnx").exists()

@@ -50,7 +50,8 @@ Metadata (``metadata_props``, every value JSON)
 ``revnm.training`` ({form, period, state_set, preprocessing}), ``revnm.created`` (UTC ISO 8601),
 ``revnm.versions`` ({torch, onnx, revnm}), ``revnm.parity`` ({joint: max error vs torch in
 normalised units, relative beyond 1: :data:`PARITY_TOLERANCE`}, present when the export
-checked parity).
+checked parity) and ``revnm.parity_floor`` ({joint: torch's own float32 error against float64
+in the same measure: :func:`float32_floor`}, with it).
 
 The model's own report (issue 12), from the checkpoint's ``report`` (:mod:`revnm_tools.train`)
 and the training set: ``revnm.training_set_hash`` (the training set's content hash, the same
@@ -79,6 +80,7 @@ feature_names, form, period, state_set, preprocessing) and ``training_hash``, op
 from __future__ import annotations
 
 import argparse
+import copy
 import datetime as _dt
 import json
 import os
@@ -109,7 +111,10 @@ PARITY_TOLERANCE = 1e-5
 absolute for the outputs of the normalised range, relative beyond it. Both sides compute in
 float32, whose rounding grows with the value: the inverse's outputs on the parity's random
 inputs reach about 16 (a preconditioned 22 t model: 1.4e-5 absolute there, 2.7e-6 relative),
-where an absolute 1e-5 is five float32 ulps."""
+where an absolute 1e-5 is five float32 ulps. A model whose own float32 rounding is larger
+(:func:`float32_floor`: torch in float32 against torch in float64) is held to twice that
+instead: two float32 implementations of one function, each within the floor of the exact
+value, can differ by up to twice it."""
 
 
 @dataclass(frozen=True)
@@ -430,6 +435,58 @@ def set_metadata(proto: onnx.ModelProto, values: Mapping[str, Any]) -> None:
 # --------------------------------------------------------------------------- parity
 
 
+def _parity_inputs(
+    source: ExportSource, samples: int, seed: int
+) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per joint the normalised (h, dx, xu) of the parity check, float32 uniform in
+    [-0.1, 1.1] (one generator, joint by joint: :func:`parity` and :func:`float32_floor` see
+    the same inputs)."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for joint in source.joints:
+        features = source.models[joint].features
+        hn = rng.uniform(-0.1, 1.1, (samples, features)).astype(np.float32)
+        dxn = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
+        xun = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
+        out[joint] = (hn, dxn, xun)
+    return out
+
+
+def _torch_outputs(
+    model: JointRevNM, hn: np.ndarray, dxn: np.ndarray, xun: np.ndarray
+) -> dict[str, np.ndarray]:
+    """T, S, inverse and forward of ``model`` on normalised inputs, in the model's dtype."""
+    dtype = next(model.parameters()).dtype
+    with torch.no_grad():
+        h, d, xu = (torch.from_numpy(a).to(dtype) for a in (hn, dxn, xun))
+        t1, t2, t3, s = model.terms(h)
+        inv = model.inverse(h, d[:, 0], d[:, 1], d[:, 2])
+        fwd = model(h, xu[:, 0], xu[:, 1], xu[:, 2])
+    return {
+        "T": torch.stack([t1, t2, t3], 1).numpy(),
+        "S": s[:, None].numpy(),
+        "inverse": torch.stack(inv, 1).numpy(),
+        "forward": torch.stack(fwd, 1).numpy(),
+    }
+
+
+def float32_floor(source: ExportSource, samples: int = 10_000, seed: int = 0) -> dict[str, float]:
+    """Per joint the error of torch's own float32 evaluation against float64 (a copy of the
+    model in double precision), on :func:`parity`'s inputs and in its measure: how well any
+    float32 implementation of this model can be expected to compute it. It grows with the
+    magnitudes inside the MLPs: the shipped recipe (``scripts/train_default_model.sh``),
+    which ran 133 epochs in its 480 s budget on an idle 2-core workstation on 2026-12-18
+    against the shipped model's 35-39, gave an arm whose float32 floor is 1.5e-5 and whose
+    parity is 1.4e-5, beyond the tolerance; the export had refused it."""
+    floors = {}
+    for joint, (hn, dxn, xun) in _parity_inputs(source, samples, seed).items():
+        model = source.models[joint].eval()
+        single = _torch_outputs(model, hn, dxn, xun)
+        double = _torch_outputs(copy.deepcopy(model).double(), hn, dxn, xun)
+        floors[joint] = max(_scaled_error(single[k], double[k]) for k in single)
+    return floors
+
+
 def parity(
     proto: onnx.ModelProto, source: ExportSource, samples: int = 10_000, seed: int = 0
 ) -> dict[str, float]:
@@ -438,36 +495,22 @@ def parity(
     (normalised h, dx, x2, x3, u uniform in [-0.1, 1.1], mapped to physical units for the
     graph), across the outputs T, S, inverse (x2, x3, u) and forward dx."""
     sess = ort.InferenceSession(proto.SerializeToString(), providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(seed)
     norm = source.normaliser
     feeds: dict[str, np.ndarray] = {}
     wanted: dict[str, dict[str, np.ndarray]] = {}
     scales: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-    for joint in source.joints:
+    for joint, (hn, dxn, xun) in _parity_inputs(source, samples, seed).items():
         model = source.models[joint].eval()
         dx_lo, dx_span = norm.scale(f"{joint}.dx")
         x_lo, x_span = norm.scale(f"{joint}.x")
         u_lo, u_span = norm.scale(f"{joint}.u")
         in_lo, in_span = np.r_[x_lo[1:3], u_lo], np.r_[x_span[1:3], u_span]
         scales[joint] = (dx_lo, dx_span, in_lo, in_span)
-        hn = rng.uniform(-0.1, 1.1, (samples, model.features)).astype(np.float32)
-        dxn = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
-        xun = rng.uniform(-0.1, 1.1, (samples, 3)).astype(np.float32)
         h_lo, h_span = norm.scale(f"{joint}.h")
         feeds[f"{joint}.h"] = (hn * h_span + h_lo).astype(np.float32)
         feeds[f"{joint}.dx"] = (dxn * dx_span + dx_lo).astype(np.float32)
         feeds[f"{joint}.xu"] = (xun * in_span + in_lo).astype(np.float32)
-        with torch.no_grad():
-            h, d, xu = torch.from_numpy(hn), torch.from_numpy(dxn), torch.from_numpy(xun)
-            t1, t2, t3, s = model.terms(h)
-            inv = model.inverse(h, d[:, 0], d[:, 1], d[:, 2])
-            fwd = model(h, xu[:, 0], xu[:, 1], xu[:, 2])
-        wanted[joint] = {
-            "T": torch.stack([t1, t2, t3], 1).numpy(),
-            "S": s[:, None].numpy(),
-            "inverse": torch.stack(inv, 1).numpy(),
-            "forward": torch.stack(fwd, 1).numpy(),
-        }
+        wanted[joint] = _torch_outputs(model, hn, dxn, xun)
     names = [f"{j}.{k}" for j in source.joints for k in wanted[j]]
     got = dict(zip(names, sess.run(names, feeds), strict=True))
     errors = {}
@@ -535,14 +578,25 @@ def export(
     """Build, check (onnx.checker, parity on ``samples`` inputs), and deploy atomically.
 
     Returns (path, parity errors per joint). Raises ValueError, deploying nothing, when a
-    parity error exceeds ``tolerance``.
+    joint's parity error exceeds ``tolerance`` or, where it is larger, twice the model's own
+    float32 rounding (:func:`float32_floor`). The metadata records both (``parity``,
+    ``parity_floor``).
     """
     proto = build_model(machine, source)
     errors = parity(proto, source, samples)
-    worst = max(errors.values())
-    if not worst <= tolerance:
-        raise ValueError(f"parity torch vs onnxruntime {errors} exceeds {tolerance}")
-    set_metadata(proto, {"parity": errors})
+    floors = float32_floor(source, samples)
+    # two float32 evaluations, each within the floor of the exact value, differ by up to 2x it
+    allowed = {j: max(tolerance, 2.0 * floors[j]) for j in errors}
+    over = {j: e for j, e in errors.items() if not e <= allowed[j]}
+    if over:
+        raise ValueError(
+            "parity torch vs onnxruntime "
+            + ", ".join(f"{j} {e:.3g} exceeds {allowed[j]:.3g}" for j, e in over.items())
+            + f" (the tolerance {tolerance:g}, or twice torch's own float32 error where larger: "
+            + ", ".join(f"{j} {f:.3g}" for j, f in floors.items())
+            + ")"
+        )
+    set_metadata(proto, {"parity": errors, "parity_floor": floors})
     onnx.checker.check_model(proto)
     return deploy_bytes(proto.SerializeToString(), model_path(out_dir, machine)), errors
 
@@ -573,7 +627,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:  # ConfigError is a ValueError
         print(f"export_onnx.py: error: {exc}", file=sys.stderr)
         return 2
-    path, errors = export(machine, source, args.out, samples=args.samples)
+    try:
+        path, errors = export(machine, source, args.out, samples=args.samples)
+    except ValueError as exc:  # parity: nothing was deployed
+        print(f"export_onnx.py: error: {args.checkpoint}: {exc}; nothing deployed", file=sys.stderr)
+        return 2
     print(
         json.dumps(
             {
