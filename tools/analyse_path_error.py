@@ -44,7 +44,7 @@ from revnm.control.trajectory import ApproachLimits
 from revnm.machine import DEFAULT_MACHINE
 from revnm_tools import evaluation
 from revnm_tools.closed_loop import read_telemetry
-from revnm_tools.metrics import band_powers, polyline_projection
+from revnm_tools.metrics import RINGING_BAND, band_powers, polyline_projection
 
 START_S = 1.0  #: s, the start's window
 SLOW_HZ = 0.2  #: Hz, the upper edge of the slow part
@@ -95,7 +95,7 @@ def parts(report: dict, run: dict, ctx: evaluation.MachineContext, folder: Path)
         _, counted, _, _ = evaluation.counted_rows(tel, task, approach, ctx, path)
     except ValueError as error:
         raise ValueError(f"{folder}: {error}") from None
-    q = np.stack([np.asarray(tel[f"q{j}"], float)[counted] for j in ctx.joints], -1)
+    q = evaluation.joint_columns(tel, "q", ctx.joints)[counted]
     p = ctx.kin.tip_position(q)
     cross, _ = polyline_projection(p, path)
     cross = 100.0 * cross  # m -> cm
@@ -115,7 +115,7 @@ def parts(report: dict, run: dict, ctx: evaluation.MachineContext, folder: Path)
         bias=float(np.mean(rest)),
         trajectory=float(np.sqrt(np.mean(miss2))),
         trajectory_first_s=float(np.sqrt(np.sum(miss2[:n]) / len(miss2))),
-        supply_1_3_hz=float(np.sqrt(band_powers(supply, rate)["1-3 Hz"])),
+        supply_1_3_hz=float(np.sqrt(band_powers(supply, rate)[RINGING_BAND])),
     )
 
 

@@ -533,7 +533,9 @@ def build_task(task_config: Mapping[str, Any], ctx: MachineContext | None = None
     return task_from_config(Section(dict(task_config), "<task>"), ctx.kin, ctx.joints)
 
 
-def _joint(tel: np.ndarray, prefix: str, joints: Sequence[str]) -> np.ndarray:
+def joint_columns(tel: np.ndarray, prefix: str, joints: Sequence[str]) -> np.ndarray:
+    """(rows, joints) float: the telemetry's per-joint columns ``<prefix><joint>`` (``q``,
+    ``q_ref``, ...) side by side, in ``joints``' order."""
     return np.stack([np.asarray(tel[f"{prefix}{j}"], float) for j in joints], axis=-1)
 
 
@@ -556,7 +558,7 @@ def task_time(
     stints = list(zip(edges[::2], edges[1::2], strict=True))
     first, end = stints[0]
     ctx = ctx or default_context()
-    q0 = _joint(tel, "q", ctx.joints)[first]
+    q0 = joint_columns(tel, "q", ctx.joints)[first]
     plan = with_approach(ctx.kin, task, q0, approach)
     t_approach = plan.segments[0].duration if isinstance(plan, PlanSequence) else 0.0
     tau = np.asarray(tel["tau"], float)
@@ -593,8 +595,8 @@ def counted_rows(
     if not on_task.any():
         raise ValueError("no telemetry row follows the task")
     rows = np.flatnonzero(on_task)
-    q = _joint(tel, "q", ctx.joints)[rows]
-    start, moving = counting_start(q, _joint(tel, "q_ref", ctx.joints)[rows], ctx)
+    q = joint_columns(tel, "q", ctx.joints)[rows]
+    start, moving = counting_start(q, joint_columns(tel, "q_ref", ctx.joints)[rows], ctx)
     if start is None:
         raise ValueError(
             f"no joint the reference moves ({', '.join(moving) or 'none'}) moved during the task"
@@ -629,11 +631,11 @@ def evaluate_telemetry(
     approach = approach or ApproachLimits.default(len(joint_names))
     path = reference_path(task)
     rows, counted, s, holds = counted_rows(tel, task, approach, ctx, path)
-    q = _joint(tel, "q", joint_names)
+    q = joint_columns(tel, "q", joint_names)
     p = ctx.kin.tip_position(q[counted])
     p_ref = np.stack([tel["p_refx"][counted], tel["p_refy"][counted]], -1).astype(float)
     t = np.asarray(tel["t"], float)
-    q_err = q[counted] - _joint(tel, "q_ref", joint_names)[counted]
+    q_err = q[counted] - joint_columns(tel, "q_ref", joint_names)[counted]
     # time the start logic held the reference back (first stint: its task time is known)
     known = counted[np.isfinite(s[counted])]
     # NaN when no counted row is in the first stint (the boom started moving only after a
@@ -1230,7 +1232,7 @@ def _plots(
         for r in runs:
             tel = tels[r.controller]
             keep = (tel["t"] >= r.metrics["t_start"]) & (tel["t"] <= r.metrics["t_end"])
-            p = ctx.kin.tip_position(_joint(tel[keep], "q", joints))
+            p = ctx.kin.tip_position(joint_columns(tel[keep], "q", joints))
             ax.plot(p[:, 0], p[:, 1], lw=1.2,
                     label=f"{r.controller}: path {r.metrics['path'] * 100:.1f} cm, "
                           f"traj. {r.metrics['trajectory'] * 100:.1f} cm")  # fmt: skip
@@ -1291,7 +1293,7 @@ def _deviation_plot(
     for r in runs:
         tel = tels[r.controller]
         keep = (tel["t"] >= r.metrics["t_start"]) & (tel["t"] <= r.metrics["t_end"])
-        p = ctx.kin.tip_position(_joint(tel[keep], "q", ctx.joints))
+        p = ctx.kin.tip_position(joint_columns(tel[keep], "q", ctx.joints))
         p_ref = np.stack([tel["p_refx"][keep], tel["p_refy"][keep]], -1).astype(float)
         cross, arc = polyline_projection(p, ref)
         _, arc_ref = polyline_projection(p_ref, ref)

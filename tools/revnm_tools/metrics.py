@@ -174,7 +174,9 @@ def rmse_path(p: np.ndarray, path: np.ndarray) -> float:
 
 # --------------------------------------------------------------------------- path error spectrum
 
-BANDS: dict[str, tuple[float, float]] = {"0.2-1 Hz": (0.2, 1.0), "1-3 Hz": (1.0, 3.0)}
+RINGING_BAND = "1-3 Hz"
+"""The key of :data:`BANDS`' band where the boom and arm oscillate (issue 14)."""
+BANDS: dict[str, tuple[float, float]] = {"0.2-1 Hz": (0.2, 1.0), RINGING_BAND: (1.0, 3.0)}
 """Frequency bands (Hz, [low, high)) of the path error's power: 0.2-1 Hz, the slow drift of
 the hydraulic response, and 1-3 Hz, where the boom and arm oscillate (issue 14)."""
 WELCH_SEGMENT = 10.0

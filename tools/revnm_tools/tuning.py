@@ -103,6 +103,7 @@ from revnm_tools.evaluation import (
     paths_for,
     run_one,
 )
+from revnm_tools.metrics import RINGING_BAND
 from revnm_tools.path_sets import PATH_SETS
 
 OBJECTIVE_PATHS: tuple[str, ...] = PATH_SETS["tuning"]
@@ -585,7 +586,7 @@ def _run_entry(r: RunResult) -> dict[str, Any]:
             "path": r.metrics.get("path"), "trajectory": r.metrics.get("trajectory")}  # fmt: skip
 
 
-BAND = "1-3 Hz"
+BAND = RINGING_BAND
 """The band of the path error that ``band_weight`` weighs (:data:`revnm_tools.metrics.BANDS`:
 where the boom and arm ring, issue 14)."""
 
