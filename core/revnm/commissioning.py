@@ -129,18 +129,10 @@ class Commissioning:
 
     def check_machine(self, machine: MachineDescription) -> None:
         """Raise ConfigError unless this file was made for `machine` (name and digest)."""
-        if self.machine != machine.name:
-            raise ConfigError(
-                self.source, "machine",
-                f"made for machine {self.machine!r}, not {machine.name!r} ({machine.source})",
-            )  # fmt: skip
-        if self.machine_digest != machine.digest:
-            raise ConfigError(
-                self.source, "machine_digest",
-                f"made for another description of {machine.name!r} (digest "
-                f"{self.machine_digest[:12]}..., {machine.source} has {machine.digest[:12]}...): "
-                "rerun revnm-identify for this description",
-            )  # fmt: skip
+        machine.check_made_for(
+            self.source, self.machine, self.machine_digest, "made for",
+            "rerun revnm-identify for this description",
+        )  # fmt: skip
 
 
 def parse_commissioning(

@@ -209,6 +209,23 @@ class MachineDescription:
             raise ConfigError(self.source, "plant", "required by the emulator but missing")
         return self.plant
 
+    def check_made_for(
+        self, source: str | Path, name: str, digest: str, made: str, remedy: str
+    ) -> None:
+        """Raise ConfigError (file ``source``, key ``machine`` or ``machine_digest``) unless a
+        file that says it was ``made`` ("made for", "learned on") machine ``name`` with
+        description ``digest`` was made for this description; ``remedy`` ends the message."""
+        if name != self.name:
+            raise ConfigError(
+                source, "machine", f"{made} machine {name!r}, not {self.name!r} ({self.source})"
+            )
+        if digest != self.digest:
+            raise ConfigError(
+                source, "machine_digest",
+                f"{made} another description of {self.name!r} (digest {digest[:12]}..., "
+                f"{self.source} has {self.digest[:12]}...): {remedy}",
+            )  # fmt: skip
+
 
 def is_machine_path(text: str) -> bool:
     """True when `text` is a path (has a ``/`` or ends in ``.yaml`` / ``.yml``), False for a

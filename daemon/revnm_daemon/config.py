@@ -41,6 +41,7 @@ from revnm.commissioning import Commissioning, load_commissioning
 from revnm.config import ConfigError, Section
 from revnm.control import ControlLoop, OverrunPolicy
 from revnm.control.controllers import CONTROLLER_KINDS, HYBRID_LIMIT_KEYS
+from revnm.control.learning import LearnedFeedforward, load_learned
 from revnm.logs import LOG_LEVELS
 from revnm.machine import DEFAULT_MACHINE, MachineDescription
 from revnm.options import (
@@ -147,6 +148,11 @@ OPTION_SET: Final = OptionSet(ENV_PREFIX, (
            "and the compensators' dead zone default to values derived from it "
            "(revnm.control.derived); refused when made for another description; none: "
            "the description's defaults", "PATH", path=True),
+    Option("learned", optional_path, None,
+           "learned feedforward of this task (tools/learn_pass.py: iterative learning over "
+           "repeated passes, revnm.control.learning), added to the command on the task; "
+           "refused when learned on another machine description, task or controller "
+           "section; none: off", "PATH", path=True),
     Option("listen", address, ("127.0.0.1", 47800),
            "UDP address the controller binds (PROTOCOL.md port 47800; port 0: any free port, "
            "logged in the 'listening' event); 0.0.0.0:47800 or [::]:47800 serves a cab on "
@@ -220,6 +226,7 @@ class DaemonConfig:
 
     machine: str
     commissioning: str | None
+    learned: str | None
     listen: Address
     cab: Address
     key_file: str | None
@@ -338,7 +345,12 @@ def resolve(config: DaemonConfig, *, now: datetime.datetime | None = None) -> Da
         if not Path(config.commissioning).is_file():
             raise origin.error(f"{config.commissioning}: no such file")
         commissioning = load_commissioning(config.commissioning, machine)  # names file, key
-    control = _control_loop(config, machine, slot.model if slot else None, commissioning)
+    learned = None
+    if config.learned is not None:
+        if not Path(config.learned).is_file():
+            raise config.origin("learned").error(f"{config.learned}: no such file")
+        learned = load_learned(config.learned, machine)  # names file, key
+    control = _control_loop(config, machine, slot.model if slot else None, commissioning, learned)
     epoch = secrets.randbits(63) if config.epoch == "random" else int(config.epoch)
     telemetry = None
     if config.telemetry is not None:
@@ -378,6 +390,7 @@ def _control_loop(
     machine: MachineDescription,
     model: object | None,
     commissioning: Commissioning | None = None,
+    learned: LearnedFeedforward | None = None,
 ) -> ControlLoop:
     if config.control is None:
         if config.config_file is None:
@@ -394,7 +407,12 @@ def _control_loop(
     section = Section(config.effective_control(), source, "control")
     try:
         return ControlLoop.from_config(
-            section, machine, source=source, model=model, commissioning=commissioning
+            section,
+            machine,
+            source=source,
+            model=model,
+            commissioning=commissioning,
+            learned=learned,
         )
     except ConfigError as error:
         # An error inside an overridden part is the override's, not the file's.

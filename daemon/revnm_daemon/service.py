@@ -466,7 +466,7 @@ class DaemonService(asyncio.DatagramProtocol):
     def _per_joint_names(self) -> list[str]:
         """The names of the per-joint columns (``<name>.<joint>``), in column order."""
         per_joint = ["q", "qd", "u_applied", "q_ref", "qd_ref", "u_requested", "u"]
-        per_joint += list(self.control.controller.component_names)
+        per_joint += list(self.control.component_names)
         per_joint += list(getattr(self.control.controller, "observation_names", ()))
         return per_joint
 

@@ -25,6 +25,7 @@ from revnm.control import (
     controller_from_config,
 )
 from revnm.control.clock import PauseReason
+from revnm.control.learning import LearnedFeedforward
 from revnm.kinematics import Kinematics
 from revnm.machine import load_machine
 from revnm.protocol import (
@@ -310,3 +311,66 @@ def test_state_messages_go_through_on_state() -> None:
         )
         result = loop.on_state(StateAccepted(state, armed=seq >= 19))
     assert result.mode is Mode.DRIVE and result.measurement.t == pytest.approx(101.0)
+
+
+def _learned_table(value: float, task_config=None, controller=None) -> LearnedFeedforward:
+    rows = np.full((81, 2), value)
+    rows[:, 1] *= -1.0
+    empty = LearnedFeedforward.empty(MACHINE, controller or {}, task_config or {}, 4.0)
+    return empty.with_values(rows)
+
+
+def test_a_learned_feedforward_is_added_on_the_task_only() -> None:
+    controller = controller_from_config({"kind": "pd"}, MACHINE)
+    learned = _learned_table(0.05)
+    bench = Bench(ControlLoop(MACHINE, line_task(), controller, learned=learned))
+    assert bench.loop.component_names == (*controller.component_names, "learned")
+    bench.q = START + np.array([0.05, 0.0])  # away from the line's start: an approach first
+    results = [r for r in bench.run(300) if r.output is not None]
+    start = bench.loop._task_start
+    assert start is not None and start > 0.5
+    on_approach = [r for r in results if r.tau < start]
+    on_task = [r for r in results if r.tau >= start]
+    assert on_approach and on_task
+    for r in on_approach:
+        assert r.output.components["learned"].tolist() == [0.0, 0.0]
+    for r in on_task:
+        assert r.output.components["learned"].tolist() == [0.05, -0.05]
+        parts = sum(v for k, v in r.output.components.items())
+        np.testing.assert_allclose(r.output.u, parts, atol=1e-12)  # the parts add up to u
+    rec = on_task[0].record(MACHINE.joint_names)
+    assert rec["learned.boom"] == 0.05 and rec["learned.arm"] == -0.05
+
+
+def test_a_learned_feedforward_stops_after_a_replanned_resume_and_on_model_faults() -> None:
+    learned = _learned_table(0.05)
+    bench = Bench(ControlLoop(MACHINE, line_task(), controller_from_config({"kind": "pd"},
+                                                                         MACHINE),
+                              learned=learned))  # fmt: skip
+    bench.run(40)
+    for _ in range(10):  # released and moved by hand: the resume plans a way back
+        bench.q = bench.q + np.array([0.01, -0.01])
+        bench.tick(StatusBits(0))
+    results = [r for r in bench.run(60) if r.output is not None]
+    assert bench.loop._task_start is None and results
+    assert all(r.output.components["learned"].tolist() == [0.0, 0.0] for r in results)
+    broken = Bench(ControlLoop(MACHINE, line_task(), Broken(0.1, "model out of range"),
+                               learned=learned))  # fmt: skip
+    results = [r for r in broken.run(30) if r.output is not None]
+    assert results and all(r.output.components["learned"].tolist() == [0.0, 0.0] for r in results)
+    assert all(r.output.u.tolist() == [0.1, 0.1] for r in results)  # the fallback's own
+
+
+def test_from_config_refuses_a_table_of_another_task_or_controller() -> None:
+    config = {"task": {"kind": "circle", "preset": "simulation", "laps": 1},
+              "controller": {"kind": "pd"}}  # fmt: skip
+    good = _learned_table(0.01, config["task"], config["controller"])
+    loop = ControlLoop.from_config(config, MACHINE, learned=good)
+    assert loop.learned is good
+    with pytest.raises(ConfigError, match="another task") as info:
+        ControlLoop.from_config({**config, "task": {**config["task"], "laps": 2}}, MACHINE,
+                                learned=good)  # fmt: skip
+    assert info.value.key == "task" and info.value.file == "<learned>"
+    with pytest.raises(ConfigError, match="another controller"):
+        ControlLoop.from_config({**config, "controller": {"kind": "pd", "kp": 10}}, MACHINE,
+                                learned=good)  # fmt: skip

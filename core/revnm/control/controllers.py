@@ -68,6 +68,7 @@ __all__ = [
     "PDController",
     "PDGains",
     "controller_from_config",
+    "gains_from_config",
     "gains_from_paper",
     "joint_directions",
     "smooth_dead_zone_inverse",
@@ -598,16 +599,7 @@ def controller_from_config(
     sec = data if isinstance(data, Section) else Section(data, source)
     joints = machine.joint_names
     kind = sec.string("kind", choices=CONTROLLER_KINDS)
-    base = DEFAULT_GAINS
-    if sec.has("paper_gains"):
-        preset = PAPER_GAINS[sec.string("paper_gains", choices=tuple(PAPER_GAINS))]
-        unit = sec.string("paper_error_unit", "deg", choices=("deg", "rad"))
-        base = gains_from_paper(preset["kp"], preset["kd"], error_unit=unit)
-    gains = PDGains(
-        per_joint_values(sec, "kp", joints, base.kp, ge=0.0),
-        per_joint_values(sec, "kd", joints, base.kd, ge=0.0),
-        per_joint_values(sec, "kff", joints, base.kff, ge=0.0),
-    )
+    gains = gains_from_config(sec, joints)
     direction = joint_directions(Kinematics.from_machine(machine))
     period = machine.sampling_period
     damping = pressure_feedback_from_config(sec, machine, period=period)
@@ -643,6 +635,21 @@ def controller_from_config(
         sec.done()
         return DeadZoneCompensatedPD(gains, direction, params, **options)
     return _hybrid_from_config(sec, machine, model, gains, direction, params, options)
+
+
+def gains_from_config(sec: Section, joints: Sequence[str]) -> PDGains:
+    """The PD gains of a ``controller`` section (``paper_gains``, ``kp``, ``kd``, ``kff``:
+    :func:`controller_from_config`), :data:`DEFAULT_GAINS` where it gives none."""
+    base = DEFAULT_GAINS
+    if sec.has("paper_gains"):
+        preset = PAPER_GAINS[sec.string("paper_gains", choices=tuple(PAPER_GAINS))]
+        unit = sec.string("paper_error_unit", "deg", choices=("deg", "rad"))
+        base = gains_from_paper(preset["kp"], preset["kd"], error_unit=unit)
+    return PDGains(
+        per_joint_values(sec, "kp", joints, base.kp, ge=0.0),
+        per_joint_values(sec, "kd", joints, base.kd, ge=0.0),
+        per_joint_values(sec, "kff", joints, base.kff, ge=0.0),
+    )
 
 
 def _dead_zone_defaults(

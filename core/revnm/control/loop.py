@@ -60,6 +60,7 @@ from revnm.control.controllers import (
 )
 from revnm.control.derived import DerivedDefaults, derive_defaults, start_max_lead
 from revnm.control.estimation import DerivativeEstimator, Measurement, MeasurementFilter
+from revnm.control.learning import LearnedFeedforward
 from revnm.control.limits import CommandLimiter, LimitedCommand
 from revnm.control.motion_monitor import MotionLimits, MotionMonitor
 from revnm.control.probe import probe_from_config
@@ -235,6 +236,7 @@ class ControlLoop:
         clock: TrajectoryClock | None = None,
         settings: LoopSettings | None = None,
         motion_monitor: MotionMonitor | None = None,
+        learned: LearnedFeedforward | None = None,
     ) -> None:
         self.machine = machine
         self.joints = machine.joint_names
@@ -262,6 +264,10 @@ class ControlLoop:
         self._plan_duration: tuple[Trajectory | None, float] = (None, 0.0)
         self._t_last: float | None = None
         self.stage_timer: StageTimer | None = None
+        self.learned = learned
+        if learned is not None:
+            learned.check_machine(machine)
+        self._task_start: float | None = None  # plan time at which the task starts, s
         self.clock.pause(PauseReason.NOT_RUNNING)
 
     @classmethod
@@ -273,6 +279,7 @@ class ControlLoop:
         source: str = "<control>",
         model: object | None = None,
         commissioning: Commissioning | None = None,
+        learned: LearnedFeedforward | None = None,
     ) -> ControlLoop:
         """Build the loop from the daemon YAML's control section.
 
@@ -285,7 +292,9 @@ class ControlLoop:
         ``estimator`` (:meth:`DerivativeEstimator.from_config`), and the keys
         ``rearm_count`` (states), ``clock_ramp`` (s), ``resume_tolerance`` (rad),
         ``resume_ramp`` (s). ``model``: the deployed RevNM model the ``hybrid`` controller
-        needs (:class:`revnm.control.hybrid.RevnmTerms`).
+        needs (:class:`revnm.control.hybrid.RevnmTerms`). ``learned``: a learned feedforward
+        of this task (:mod:`revnm.control.learning`, the daemon's ``learned`` file), refused
+        (ConfigError) unless learned with this ``controller`` section on this ``task``.
 
         Defaults under the explicit keys are the machine's
         (:func:`revnm.control.derived.derive_defaults` from the description and
@@ -298,6 +307,8 @@ class ControlLoop:
         holds it); without one, those the description tells (``hydraulics.valves``).
         """
         sec = data if isinstance(data, Section) else Section(data, source)
+        if learned is not None:
+            learned.check_config(sec.raw("controller"), sec.raw("task"))
         kin = Kinematics.from_machine(machine)
         joints, n, period = machine.joint_names, len(machine.joints), machine.sampling_period
         derived = derive_defaults(machine, commissioning)
@@ -346,7 +357,15 @@ class ControlLoop:
             clock=clock,
             settings=settings,
             motion_monitor=MotionMonitor(joints, motion),
+            learned=learned,
         )
+
+    @property
+    def component_names(self) -> tuple[str, ...]:
+        """The names of the command's components (telemetry columns): the controller's, and
+        ``learned`` with a learned feedforward."""
+        names = tuple(self.controller.component_names)
+        return (*names, "learned") if self.learned is not None else names
 
     # --- inputs other than states ----------------------------------------------------------
 
@@ -453,6 +472,8 @@ class ControlLoop:
         if mark is not None:
             mark("reference")
         output = self.controller.update(reference, m, dt, hold_integrators=start.hold_integrators)
+        if self.learned is not None:
+            output = self._with_learned(output, tau)
         if mark is not None:
             mark("controller")
         if output.fault is not None:
@@ -487,6 +508,22 @@ class ControlLoop:
             return q
         return self.plan.sample(tau).q
 
+    def _with_learned(self, output: ControlOutput, tau: float) -> ControlOutput:
+        """``output`` plus the learned feedforward at this tick's task time (component
+        ``learned``): none on the approach, after a re-planned resume (task time unknown) or
+        when the model output was rejected (the PD fallback). Real-time path."""
+        assert self.learned is not None
+        start = self._task_start
+        if start is None or output.fault is not None:
+            du = [0.0] * len(self.joints)
+        else:
+            du = self.learned.at(tau - start)
+        return replace(
+            output,
+            u=output.u + du,
+            components={**output.components, "learned": np.array(du)},
+        )
+
     def _after(self, transition: Transition) -> None:
         if transition.left(State.RUNNING):
             self.clock.pause(PauseReason.NOT_RUNNING)
@@ -500,6 +537,7 @@ class ControlLoop:
         settings = self.settings
         if self.plan is None:
             self.plan = with_approach(self.kin, self.task, m.q, settings.approach)
+            self._task_start = self.plan.duration - self.task.duration
             self.clock.reset(0.0)
         else:
             tau = self.clock.tau
@@ -507,6 +545,7 @@ class ControlLoop:
                 self.plan = resume_plan(
                     self.kin, self.plan, tau, m.q, settings.approach, ramp=settings.resume_ramp
                 )
+                self._task_start = None  # the new plan's time is not the task's
                 self.clock.reset(0.0)
         self.clock.resume(PauseReason.NOT_RUNNING)
 
