@@ -144,3 +144,25 @@ def test_the_tuned_hybrid_belongs_to_the_shipped_model() -> None:
     tuned = yaml.safe_load((ev.TUNED_DIR / "hybrid.yaml").read_text())
     shipped = (SHIPPED_MODELS / "excavator-39t.onnx").read_bytes()
     assert tuned["tuning"]["model_sha256"] == hashlib.sha256(shipped).hexdigest()
+
+
+def test_an_error_keeps_its_start_and_its_reason_and_a_lost_port_is_rerun() -> None:
+    PORT_TAKEN, RunResult, _rerun, error_text = (
+        ev.PORT_TAKEN,
+        ev.RunResult,
+        ev._rerun,
+        ev.error_text,
+    )
+    log = "revnm-daemon did not get ready: " + "{config}" * 500 + f' "error": "{PORT_TAKEN}"'
+    text = error_text(RuntimeError(log))
+    assert len(text) <= 2000 and text.startswith("RuntimeError: revnm-daemon did not get")
+    assert text.endswith(f'"error": "{PORT_TAKEN}"') and " [...] " in text
+    assert error_text(ValueError("short")) == "ValueError: short"
+
+    def failed(error: str, startup: bool) -> RunResult:
+        return RunResult("c", "p", "none", False, {}, error, Path("."), 1.0, [], None, startup)
+
+    assert _rerun(failed(text, startup=True))
+    assert not _rerun(failed(text, startup=False))  # a running daemon's error is its own
+    assert not _rerun(failed("RuntimeError: revnm-daemon did not get ready: bad key", True))
+    assert _rerun(failed('ended in fault: {"input": "tick_overrun"}', False))

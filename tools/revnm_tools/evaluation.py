@@ -734,7 +734,30 @@ def patch_daemon_config(config: Path, overrides: Mapping[str, Any]) -> None:
 
 
 OVERRUN_RETRIES = 2
-"""Reruns of a run the daemon ended with a tick overrun (see :func:`run_one`)."""
+"""Reruns of a run the daemon ended with a tick overrun, or that lost its port (see
+:func:`run_one`)."""
+
+PORT_TAKEN = "Address already in use"
+"""The daemon's error when the port the session picked for it (free when picked, then
+closed) was taken before it bound: another session's process got it from the kernel."""
+
+
+def error_text(exc: BaseException, limit: int = 2000) -> str:
+    """A run's error for its result: its start and its end within ``limit`` characters (a
+    process that did not start puts its whole log in the message: its config first, the
+    reason it stopped last)."""
+    text = f"{type(exc).__name__}: {exc}"
+    if len(text) <= limit:
+        return text
+    head = limit // 4
+    return f"{text[:head]} [...] {text[-(limit - head - 7) :]}"
+
+
+def _rerun(result: RunResult) -> bool:
+    """Whether a failed run is the computer's doing, which a rerun cures: a tick overrun, or
+    the daemon's port taken before it bound."""
+    error = result.error or ""
+    return '"input": "tick_overrun"' in error or (result.startup_failed and PORT_TAKEN in error)
 
 
 async def run_one(
@@ -756,7 +779,13 @@ async def run_one(
     A run the daemon faulted with ``tick_overrun`` (a tick's compute beyond its 20 ms budget:
     on a shared computer, the scheduler's doing more than the controller's) is run again, up
     to :data:`OVERRUN_RETRIES` times; ``attempts`` in the result says how many it took. A
-    controller that overruns every time still fails. ``machine_s`` counts every attempt.
+    controller that overruns every time still fails. So is a run whose daemon did not start
+    because its port was taken meanwhile (:data:`PORT_TAKEN`: the session picks a free port
+    and hands it over, and with several sessions at once another process can get it first).
+    A daemon that exited 0.6 s after its start was seen once in 140 runs of
+    ``tools/learn_pass.py bench --jobs 2``, its reason cut off the message (hence
+    :func:`error_text`); this is the start failure that fits. ``machine_s`` counts every
+    attempt.
     """
     ctx = ctx or default_context()
     machine_s = 0.0
@@ -772,7 +801,7 @@ async def run_one(
         result.machine_s = machine_s
         result.attempts = attempt
         result.seed = None if cab is not None else seed
-        if result.ok or '"input": "tick_overrun"' not in (result.error or ""):
+        if result.ok or not _rerun(result):
             break
     return result
 
@@ -811,7 +840,7 @@ async def _run_once(
     except Exception as exc:  # any failure is this run's result, never the whole matrix's:
         # an exception escaping into gather() cancelled the other runs, and asyncio's
         # cleanup then hung on a session's process shutdown (seen once, 24 runs in)
-        error = f"{type(exc).__name__}: {exc}"[:2000]
+        error = error_text(exc)
     wall = time.monotonic() - t0
     # the processes' JSON logs, for a post-mortem of any run
     (folder / "hil.log").write_text(session.hil.stderr_text())
@@ -958,7 +987,7 @@ async def _run_cab(
     except OperatorReleasedError as exc:
         released = exc
     except Exception as exc:  # this run's result, never the whole matrix's
-        error = f"{type(exc).__name__}: {exc}"[:2000]
+        error = error_text(exc)
     finally:
         if daemon.proc is not None:
             codes.append(await daemon.stop(signal.SIGTERM))

@@ -50,6 +50,7 @@ from revnm.control.learning import LearnedFeedforward, load_learned, save_learne
 from revnm.control.trajectory import ApproachLimits, Trajectory
 from revnm.machine import DEFAULT_MACHINE
 from revnm_tools.evaluation import (
+    FAULTS,
     PATHS,
     TUNED_DIR,
     ControllerSpec,
@@ -83,7 +84,7 @@ class LearningSettings:
     learned (the error across it always is); limit: the table's bound on |du| (command)."""
 
     gain: float = 0.3
-    lead: float = 0.2
+    lead: float = 0.1
     cutoff: float = 1.0
     along_weight: float = 1.0
     limit: float = 0.3
@@ -276,6 +277,7 @@ async def _bench_path(
     settings: LearningSettings,
     ctx: MachineContext,
     limit: asyncio.Semaphore,
+    faults: str = "none",
 ) -> dict[str, Any]:
     task_config = PATHS[path]
     task = build_task(task_config, ctx)
@@ -288,13 +290,14 @@ async def _bench_path(
     async def run(table_file: Path | None, seed: int, tag: str) -> dict[str, Any]:
         async with limit:
             result = await run_one(
-                _spec_with(spec, table_file), path, task_config, folder / tag, seed=seed, ctx=ctx
-            )
+                _spec_with(spec, table_file), path, task_config, folder / tag, seed=seed,
+                faults=faults, ctx=ctx,
+            )  # fmt: skip
         entry = {"seed": seed, "ok": result.ok, "final_state": result.final_state}
         if result.ok:
             entry.update(path=result.metrics["path"], trajectory=result.metrics["trajectory"])
         else:
-            entry["error"] = (result.error or "")[:300]
+            entry["error"] = result.error or ""
         entry["folder"] = str(result.folder)
         return entry
 
@@ -344,7 +347,8 @@ def _markdown(reports: Sequence[Mapping[str, Any]], args: Mapping[str, Any]) -> 
     lines = [
         f"Learned feedforward over {args['passes']} passes (learning seeds "
         f"{args['seeds'][0]}-{args['seeds'][-1]}), scored on HIL seeds "
-        f"{', '.join(map(str, args['test_seeds']))} that no pass saw: mean (min-max), cm",
+        f"{', '.join(map(str, args['test_seeds']))} that no pass saw (network: "
+        f"{args['faults']}): mean (min-max), cm",
         "",
         "| path | pass 0 path / trajectory | no table: path | learned: path | "
         "no table: trajectory | learned: trajectory |",
@@ -404,7 +408,16 @@ def _bench_command(args: argparse.Namespace, settings: LearningSettings) -> int:
             await asyncio.gather(
                 *(
                     _bench_path(
-                        spec, p, out, args.passes, seeds, args.test_seeds, settings, ctx, limit
+                        spec,
+                        p,
+                        out,
+                        args.passes,
+                        seeds,
+                        args.test_seeds,
+                        settings,
+                        ctx,
+                        limit,
+                        args.faults,
                     )
                     for p in paths
                 )
@@ -418,6 +431,7 @@ def _bench_command(args: argparse.Namespace, settings: LearningSettings) -> int:
         "passes": args.passes,
         "seeds": seeds,
         "test_seeds": list(args.test_seeds),
+        "faults": args.faults,
         "settings": asdict(settings),
         "command": sys.argv,
     }
@@ -490,6 +504,12 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--passes", type=int, default=8, help="learning passes (pass 0: none)")
     bench.add_argument("--seed", type=int, default=0, help="HIL seed of pass 0 (then +1 each)")
     bench.add_argument("--test-seeds", type=int, nargs="+", default=[100, 101, 102])
+    bench.add_argument(
+        "--faults",
+        choices=tuple(FAULTS),
+        default="none",
+        help="network condition of every pass and test run",
+    )
     bench.add_argument("--jobs", type=int, default=1)
     bench.add_argument("--out", default="out/learning")  # fmt: skip
     args = parser.parse_args(argv)
