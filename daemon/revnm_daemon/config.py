@@ -149,8 +149,9 @@ OPTION_SET: Final = OptionSet(ENV_PREFIX, (
            "(revnm.control.derived); refused when made for another description; none: "
            "the description's defaults", "PATH", path=True),
     Option("learned", optional_path, None,
-           "learned feedforward of this task (tools/learn_pass.py: iterative learning over "
-           "repeated passes, revnm.control.learning), added to the command on the task; "
+           "learned feedforward of this task (revnm-learn-pass, tools/learn_pass.py: iterative "
+           "learning over repeated passes, revnm.control.learning), added to the command on "
+           "the task; read at start (restart after an update); "
            "refused when learned on another machine description, task or controller "
            "section; none: off", "PATH", path=True),
     Option("listen", address, ("127.0.0.1", 47800),

@@ -150,6 +150,15 @@ class DaemonService(asyncio.DatagramProtocol):
             controller=type(self.control.controller).__name__,
         )
         self._log_model("model loaded")
+        learned = self.control.learned
+        if learned is not None:
+            log.info(
+                "learned feedforward loaded",
+                path=learned.source,
+                passes=learned.passes,
+                duration=learned.duration,
+                largest=float(abs(learned.values).max(initial=0.0)),
+            )
         # Everything built so far lives for the whole run: keep the cyclic collector off it,
         # so its collections stay short on the real-time path.
         gc.collect()

@@ -15,6 +15,7 @@ from revnm.config import ConfigError
 from revnm.control.learning import LearnedFeedforward, save_learned
 from revnm.machine import load_machine
 from revnm_daemon.config import OPTIONS, build_config, resolve
+from revnm_hil.harness import DaemonProcess
 
 NO_CLI = {option.name: None for option in OPTIONS}
 MACHINE = load_machine()
@@ -74,3 +75,18 @@ def test_a_table_of_another_controller_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as err:
         resolve(build_config(NO_CLI, {}, str(write(tmp_path, learned="t.json"))))
     assert err.value.file == str(tmp_path / "t.json") and err.value.key == "controller_digest"
+
+
+async def test_the_daemon_says_it_loaded_the_table(tmp_path: Path) -> None:
+    save_learned(table(), tmp_path / "t.json")
+    config = write(tmp_path, learned="t.json")
+    daemon = DaemonProcess("--config", str(config), "--listen", "127.0.0.1:0",
+                           "--cab", "127.0.0.1:9")  # fmt: skip
+    try:
+        await daemon.start()
+        (event,) = daemon.events("learned feedforward loaded")
+        assert event["path"] == str(tmp_path / "t.json") and event["passes"] == 1
+        assert event["largest"] == pytest.approx(0.02)
+        assert await daemon.stop() == 0
+    finally:
+        await daemon.kill()

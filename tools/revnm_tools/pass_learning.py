@@ -295,7 +295,10 @@ async def _bench_path(
             )  # fmt: skip
         entry = {"seed": seed, "ok": result.ok, "final_state": result.final_state}
         if result.ok:
-            entry.update(path=result.metrics["path"], trajectory=result.metrics["trajectory"])
+            m = result.metrics
+            entry.update(
+                path=m["path"], trajectory=m["trajectory"], path_power_cm2=m["path_power_cm2"]
+            )
         else:
             entry["error"] = result.error or ""
         entry["folder"] = str(result.folder)
@@ -453,7 +456,9 @@ def main(argv: list[str] | None = None) -> int:
         "(revnm.control.learning): update one pass's table from a real machine's telemetry, "
         "or run passes on the bench and score the learned tables on unseen HIL seeds.",
     )
-    common = argparse.ArgumentParser(add_help=False)
+    common = argparse.ArgumentParser(
+        add_help=False, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     defaults = LearningSettings()
     common.add_argument(
         "--gain",
@@ -482,15 +487,21 @@ def main(argv: list[str] | None = None) -> int:
     common.add_argument("--limit", type=float, default=defaults.limit,
                         help="bound on the table's command (new tables)")  # fmt: skip
     sub = parser.add_subparsers(dest="command", required=True)
-    up = sub.add_parser("update", parents=[common], help="one pass on a machine")
+    up = sub.add_parser(
+        "update", parents=[common], help="one pass on a machine",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )  # fmt: skip
     up.add_argument("--config", required=True, help="the daemon's config file (task, controller)")
     up.add_argument("--telemetry", required=True, help="the pass's telemetry CSV")
     up.add_argument(
         "--table", required=True, help="the table the pass ran with (created for pass 0 if missing)"
     )
-    up.add_argument("--out", default=None, help="where the next table goes (default: --table)")
+    up.add_argument("--out", default=None, help="where the next table goes (none: over --table)")
     up.add_argument("--machine", default=None, help="override the config's machine")
-    bench = sub.add_parser("bench", parents=[common], help="passes on the bench (revnm-hil)")
+    bench = sub.add_parser(
+        "bench", parents=[common], help="passes on the bench (revnm-hil)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )  # fmt: skip
     bench.add_argument(
         "--controller", default="hybrid_contour", help="tuned controller name or file"
     )

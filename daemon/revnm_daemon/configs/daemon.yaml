@@ -11,7 +11,7 @@ machine: excavator-39t        # shipped description name, or a path to a machine
 commissioning: null           # revnm-identify's file for this machine (derived defaults of
                               # start, checks, monitor, dead zone); null: the description's
 learned: null                 # learned feedforward of this task and controller (JSON, from
-                              # tools/learn_pass.py over repeated passes); null: off
+                              # revnm-learn-pass over repeated passes); null: off
 listen: 127.0.0.1:47800       # the controller's UDP address (PROTOCOL.md default port 47800)
 cab: 127.0.0.1:47801          # the cab computer (or revnm-hil), where commands go
 key_file: null                # HMAC key file (its bytes are the key, >= 16); null: no auth
