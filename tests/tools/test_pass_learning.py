@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -153,3 +154,30 @@ def test_update_learns_one_pass_and_refuses_a_pass_it_did_not_drive(
     assert again.returncode == 2
     assert "has no learned columns" in again.stderr and table.read_bytes() == before
     assert update(run1).returncode == 0
+
+
+def test_on_a_repeatable_plant_the_passes_converge() -> None:
+    """A lagging valve-cylinder (rate = 0.5 x command, a 0.15 s valve lag) under a P
+    controller leaves a tracking error that repeats exactly: the table learns it away."""
+    t = empty(4.0)
+    dt, kp = 0.05, np.array([20.0, 15.0])
+    times = np.arange(0.0, 4.0 + 1e-9, dt)
+    q_ref = np.stack([0.1 * (1 - np.cos(1.5 * times)), -0.08 * (1 - np.cos(2.0 * times))], 1)
+
+    def drive(table: LearnedFeedforward) -> np.ndarray:
+        q, spool, errors = q_ref[0].copy(), np.zeros(2), []
+        for k, s in enumerate(times):
+            e = q_ref[k] - q
+            errors.append(e)
+            u = DIRECTION * kp * e + np.array(table.at(float(s)))
+            spool += (u - spool) * dt / 0.15
+            q = q + DIRECTION * 0.5 * spool * dt
+        return np.array(errors)
+
+    rmse = []
+    for _ in range(6):
+        error = drive(t)
+        rmse.append(float(np.sqrt(np.mean(error**2))))
+        t = learn(t, times, error, kp, DIRECTION, LearningSettings())
+    assert rmse[-1] < 0.3 * rmse[0], rmse
+    assert all(b < a for a, b in pairwise(rmse)), rmse  # every pass better
