@@ -128,7 +128,11 @@ def _run(config: HilConfig, log: object) -> int:
     params = PlantParams.from_machine(machine)
     resolved = resolve(config, params.q_min, params.q_max)
     service = Service(config, resolved, params, log)
-    return asyncio.run(service.run())
+    try:
+        return asyncio.run(service.run())
+    finally:  # stopping already: a repeated stop request changes nothing (see Service.run)
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ It only moves bytes, reads the clock and calls `revnm_hil.cab.CabRig`:
 - the data socket (the cab's UDP port): every datagram goes to `rig.accept`; state datagrams go
   to the configured controller address only (never to whoever sent us something);
 - the control socket (`revnm_hil.control`) and SIGUSR1 / SIGUSR2 (toggle operator enable /
-  e-stop); SIGTERM / SIGINT stop cleanly: valves neutral, record flushed, exit 0;
+  e-stop); SIGTERM / SIGINT stop cleanly: valves neutral, record flushed, exit 0 (a stop
+  asked again while stopping, as `timeout` does, is the same stop);
 - pacing, one of:
 
   * **realtime**: a tick at each absolute deadline ``t0 + k * period`` of the monotonic clock.
@@ -171,7 +172,10 @@ class Service:
             await self._stopped.wait()
         finally:
             self._shutdown()  # handlers still in place: a second SIGTERM cannot cut the flush
-            for signum in (signal.SIGTERM, signal.SIGINT, signal.SIGUSR1, signal.SIGUSR2):
+            # SIGTERM / SIGINT keep their (idempotent) handler until the loop closes: a stop
+            # asked twice, as `timeout` does (to the process and to its group), is one stop,
+            # not a kill by the default action (exit 143); the CLI ignores any after that
+            for signum in (signal.SIGUSR1, signal.SIGUSR2):
                 loop.remove_signal_handler(signum)
         return self._exit_code
 

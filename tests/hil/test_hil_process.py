@@ -129,6 +129,24 @@ async def test_a_scripted_controller_drives_the_hil_and_sigterm_ends_cleanly(
     assert set(sidecar["fields"]) == set(rows.dtype.names)
 
 
+async def test_a_stop_asked_again_while_stopping_still_ends_cleanly(tmp_path: Path) -> None:
+    """`timeout` sends SIGTERM to the process and to its group: the HIL must count that as one
+    stop (exit 0), at whatever point of its shutdown the repeats arrive, not die of the
+    default action (143)."""
+    controller = ScriptedController(JOINTS, policy=drive_when_armed(DRIVE))
+    async with hil_with(controller, "--operator-enable") as hil:
+        await controller.wait_until(lambda: len(controller.states) >= 10, timeout=10)
+        assert hil.proc is not None
+        hil.proc.send_signal(signal.SIGTERM)
+        while hil.proc.returncode is None:  # repeats all through the shutdown
+            with contextlib.suppress(ProcessLookupError):
+                hil.proc.send_signal(signal.SIGTERM)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(hil.proc.wait()), 0.002)
+        assert hil.proc.returncode == 0
+    assert [e["reason"] for e in hil.events("stopped")] == ["SIGTERM"]
+
+
 async def test_lockstep_and_realtime_give_the_same_trajectory(tmp_path: Path) -> None:
     def policy(state: StateMessage, armed: bool):
         if not armed:
