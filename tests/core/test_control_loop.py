@@ -374,3 +374,20 @@ def test_from_config_refuses_a_table_of_another_task_or_controller() -> None:
     with pytest.raises(ConfigError, match="another controller"):
         ControlLoop.from_config({**config, "controller": {"kind": "pd", "kp": 10}}, MACHINE,
                                 learned=good)  # fmt: skip
+
+
+def test_a_learned_feedforward_never_drives_through_a_fault_or_an_estop() -> None:
+    learned = _learned_table(0.3)  # the table at its limit on both joints
+    loop = ControlLoop(MACHINE, line_task(), controller_from_config({"kind": "pd"}, MACHINE),
+                       learned=learned)  # fmt: skip
+    bench = Bench(loop)
+    bench.run(30)
+    r = bench.tick(q_offset=np.array([0.5, 0.0]))  # an implausible jump: a latched fault
+    assert r.state is State.FAULT and r.mode is Mode.HOLD and r.u is None
+    assert all(x.mode is Mode.HOLD and x.u is None for x in bench.run(20))
+    bench = Bench(ControlLoop(MACHINE, line_task(), controller_from_config({"kind": "pd"},
+                                                                         MACHINE),
+                              learned=learned))  # fmt: skip
+    bench.run(30)
+    stopped = bench.tick(ENABLE | StatusBits.EMERGENCY_STOP)
+    assert stopped.mode is Mode.HOLD and stopped.u is None
