@@ -137,6 +137,15 @@ class DaemonService(asyncio.DatagramProtocol):
             )
         for tr in self.control.handle(Ready()):
             self._log_transition(tr)
+        learned = self.control.learned
+        if learned is not None:  # (before "ready": a harness reads the log up to it)
+            log.info(
+                "learned feedforward loaded",
+                path=learned.source,
+                passes=learned.passes,
+                duration=learned.duration,
+                largest=float(abs(learned.values).max(initial=0.0)),
+            )
         log.info(
             "ready",
             machine=self.settings.machine.name,
@@ -150,15 +159,6 @@ class DaemonService(asyncio.DatagramProtocol):
             controller=type(self.control.controller).__name__,
         )
         self._log_model("model loaded")
-        learned = self.control.learned
-        if learned is not None:
-            log.info(
-                "learned feedforward loaded",
-                path=learned.source,
-                passes=learned.passes,
-                duration=learned.duration,
-                largest=float(abs(learned.values).max(initial=0.0)),
-            )
         # Everything built so far lives for the whole run: keep the cyclic collector off it,
         # so its collections stay short on the real-time path.
         gc.collect()
