@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -43,12 +44,13 @@ from typing import Any
 import numpy as np
 from scipy.signal import butter, filtfilt
 
-from revnm.config import ConfigError, Section, load_yaml
+from revnm.config import ConfigError, Section
 from revnm.control import joint_directions
 from revnm.control.controllers import gains_from_config
 from revnm.control.learning import LearnedFeedforward, load_learned, save_learned
 from revnm.control.trajectory import ApproachLimits, Trajectory
-from revnm.machine import DEFAULT_MACHINE
+from revnm_daemon.config import OPTIONS as DAEMON_OPTIONS
+from revnm_daemon.config import build_config
 from revnm_tools.evaluation import (
     FAULTS,
     PATHS,
@@ -147,7 +149,7 @@ def check_applied(
     """Raise ValueError unless the pass in ``tel`` was driven with ``table``: its ``learned``
     columns are the table's values on the task (no such columns: the table must be empty)."""
     s, _, _ = task_time(tel, task, ApproachLimits.default(len(ctx.joints)), None, ctx)
-    rows = np.flatnonzero(np.isfinite(s) & (np.asarray(tel["state"]) == "running"))
+    rows = np.flatnonzero(np.isfinite(s))  # (the first RUNNING stint's task rows)
     names = tel.dtype.names or ()
     if not all(f"learned{j}" in names for j in ctx.joints):
         if np.any(table.values != 0.0):
@@ -224,12 +226,11 @@ def update_pass(
 
 
 def _update_command(args: argparse.Namespace, settings: LearningSettings) -> int:
-    config = Section(load_yaml(args.config), args.config)
-    machine = str(args.machine or config.raw("machine", DEFAULT_MACHINE))
-    if machine.endswith((".yaml", ".yml")) and not Path(machine).is_absolute() and not args.machine:
-        machine = str(Path(args.config).parent / machine)  # (the daemon's rule: relative paths)
-    ctx = MachineContext.load(machine)
-    control = config.section("control")
+    # the daemon's own reading of its file and environment (relative paths, file-level
+    # task_preset / controller): the table must match what that daemon drives
+    config = build_config({o.name: None for o in DAEMON_OPTIONS}, os.environ, args.config)
+    ctx = MachineContext.load(args.machine or config.machine)
+    control = Section(config.effective_control(), args.config, "control")
     task_config, controller = control.raw("task"), control.raw("controller")
     task = build_task(task_config, ctx)
     table_path = Path(args.table)
@@ -262,9 +263,7 @@ def _spec_with(spec: ControllerSpec, table: Path | None) -> ControllerSpec:
     daemon = {k: v for k, v in spec.daemon.items() if k != "learned"}
     if table is not None:
         daemon["learned"] = str(table.resolve())
-    return ControllerSpec(
-        spec.name, spec.controller, daemon, spec.source, spec.machine, spec.machine_digest
-    )
+    return replace(spec, daemon=daemon)
 
 
 async def _bench_path(

@@ -41,7 +41,7 @@ import hashlib
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -205,19 +205,8 @@ class LearnedFeedforward:
         values = np.clip(np.asarray(values, float), -self.limit, self.limit)
         if values.shape != self.values.shape:
             raise ValueError(f"values must have shape {self.values.shape}, got {values.shape}")
-        return LearnedFeedforward(
-            self.machine,
-            self.machine_digest,
-            self.controller_digest,
-            self.task,
-            self.joints,
-            self.period,
-            self.limit,
-            values,
-            self.passes + 1,
-            (*self.history, *([dict(history)] if history is not None else [])),
-            self.source,
-        )
+        extra = (dict(history),) if history is not None else ()
+        return replace(self, values=values, passes=self.passes + 1, history=(*self.history, *extra))
 
     def to_dict(self) -> dict[str, Any]:
         return {
